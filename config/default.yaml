@@ -1,0 +1,43 @@
+# Practical defaults: the paper's laws with the documented extensions on (design/CONTROL.md):
+# exact backstepping law (D5 option), adaptive bias (D11), thrust projection (D13), C1 switch
+# (D6), tanh boundary layer (D7), clamps and dead zones (D8), rotor limits and motor lag.
+extends: paper.yaml
+
+controller:
+  rate_hz: 250
+  output: rates                    # for `fly`; `simulate` applies the torque in-process
+
+position:
+  law: backstepping                # D5: the exact backstepping law, stable for all gains
+  m: [0.8, 0.8, 1.0]               # faster than Table 3; still well inside the attitude loop
+  n_hat0: [1.5, 1.5, 2.0]
+  n_max: 20.0                      # D8
+  dead_zone_m_s: 0.02              # D8
+  bias_enabled: true               # D11
+  bias_gamma: [0.5, 0.5, 0.8]
+  bias_max_m_s2: 3.0
+  tilt_max_deg: 45.0
+  thrust_min_n: 1.0
+  thrust_projection: true          # D13
+
+attitude:
+  delta: smooth                    # D6
+  switch: tanh                     # D7
+  phi: 0.1
+  gamma1: 2.0                      # lower than Table 3: the manifold must be reachable
+  gamma2: 6.0                      #   with the rotors' torque (see README, "Tuning")
+  mu1: 3.0
+  yaw_gain_scale: 0.2              # yaw authority is ~20 times weaker than roll/pitch
+  K_hat0: [0.5, 0.5, 0.5]
+  K_max: 10.0                      # D8
+  dead_zone: 0.02                  # D8
+  rate_ff: filter                  # D12
+
+sim:
+  motors: true                     # rotor speeds, lag and limits
+  ground: true
+  settle_time_s: 20
+
+acceptance:
+  pos_rmse_settled_m_max: 0.05
+  att_err_max_settled_max: 0.01

@@ -1,0 +1,168 @@
+"""`offboard` command line: simulate, plot (and, as they land, fly, demo, compare).
+
+User mistakes (bad file, key, value, URL) are one line on stderr and exit code 2;
+a flight that misses its acceptance bounds exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from offboard.config import ConfigError, load_config
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A user mistake that is not in a config file; one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse's own code), no usage dump
+        raise UsageError(message)
+
+
+def _add_config_args(p: argparse.ArgumentParser, default: str | None = "config/default.yaml") -> None:
+    p.add_argument("--config", default=default, help="preset YAML (default: %(default)s)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one key, e.g. --set attitude.gamma1=12 (repeatable)")
+
+
+def _resolve_config(path: str) -> Path:
+    """A config path as given, else relative to the repository (so `offboard` works from
+    any folder for the bundled presets)."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    bundled = Path(__file__).resolve().parent.parent / path
+    return bundled if bundled.exists() else p
+
+
+def cmd_simulate(args) -> int:
+    from sim_bridge.closed_loop import run_closed_loop  # the CLI is where the two packages meet
+
+    cfg = load_config(_resolve_config(args.config), args.overrides)
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration: must be > 0, got {args.duration}")
+    t0 = time.perf_counter()
+    result = run_closed_loop(cfg, duration_s=args.duration)
+    wall = time.perf_counter() - t0
+    fig = result.figures.as_dict()
+    fig["wall_s"] = wall
+    fig["real_time_factor"] = fig["sim_s"] / wall if wall > 0 else None
+    fig["config"] = str(args.config)
+    acc = cfg.acceptance
+    fig["accepted"] = bool(not fig["nan"] and fig["pos_rmse_settled_m"] is not None
+                           and fig["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max
+                           and fig["att_err_max_settled"] is not None
+                           and fig["att_err_max_settled"] <= acc.att_err_max_settled_max)
+    if args.out:
+        out = Path(args.out)
+        from offboard.logio import write_csv
+
+        write_csv(out / "simulate.csv", result.record.columns)
+        (out / "summary.json").write_text(json.dumps(fig, indent=2) + "\n")
+        try:
+            from offboard.plots import write_plots
+
+            fig["plots"] = [str(p) for p in write_plots(result.record.columns, out, f"({Path(args.config).name})")]
+        except RuntimeError as exc:  # matplotlib missing: say so, keep the CSV
+            print(f"offboard: warning: {exc}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(fig))
+    else:
+        _print_summary(fig)
+    return EXIT_OK if (fig["accepted"] or not args.check) else EXIT_FAILED
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _print_summary(fig: dict) -> None:
+    rows = [
+        ("position RMSE (whole run)", "pos_rmse_m", "m"),
+        ("position RMSE (settled)", "pos_rmse_settled_m", "m"),
+        ("final position error", "final_pos_err_m", "m"),
+        ("steady altitude offset", "alt_offset_settled_m", "m"),
+        ("attitude error max (settled)", "att_err_max_settled", "|vec q_e|"),
+        ("reaching time |s| < threshold", "reach_time_s", "s"),
+        ("paper bound (eq. t9)", "reach_time_bound_s", "s"),
+        ("torque total variation", "torque_tv", "N m/s"),
+        ("K_hat max / n_hat max", None, ""),
+        ("saturated fraction", "saturated_fraction", ""),
+        ("NaN", "nan", ""),
+        ("simulated / wall", None, ""),
+    ]
+    for label, key, unit in rows:
+        if key is None and label.startswith("K_hat"):
+            val = f"{_fmt(fig['K_hat_max'])} / {_fmt(fig['n_hat_max'])}"
+        elif key is None:
+            val = f"{_fmt(fig['sim_s'])} s / {_fmt(fig['wall_s'])} s (x{_fmt(fig['real_time_factor'])})"
+        else:
+            val = f"{_fmt(fig[key])} {unit}".rstrip()
+        print(f"  {label:<32} {val}")
+    print(f"  {'accepted':<32} {fig['accepted']}")
+
+
+def cmd_plot(args) -> int:
+    from offboard.logio import read_csv
+    from offboard.plots import write_plots
+
+    path = Path(args.log)
+    try:
+        cols = read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: cannot read log ({getattr(exc, 'strerror', None) or exc})") from None
+    missing = [k for k in ("t", "pos", "ref_pos", "q", "q_d", "torque", "thrust_n", "K_hat", "n_hat", "e_pos",
+                           "e_att", "s") if k not in cols]
+    if missing:
+        raise UsageError(f"{path}: not a flight log (missing columns: {', '.join(missing)})")
+    out = Path(args.out) if args.out else path.parent
+    for p in write_plots(cols, out, f"({path.name})"):
+        print(p)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="offboard", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
+    sub.required = True
+
+    s = sub.add_parser("simulate", help="in-process closed loop, no network")
+    _add_config_args(s)
+    s.add_argument("--duration", type=float, default=None, help="seconds (default: sim.duration_s)")
+    s.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    s.add_argument("--out", default=None, help="folder for simulate.csv, summary.json and PNG plots")
+    s.add_argument("--check", action="store_true", help="exit 1 if the acceptance bounds are missed")
+    s.set_defaults(func=cmd_simulate)
+
+    pl = sub.add_parser("plot", help="figures from a CSV flight log")
+    pl.add_argument("log")
+    pl.add_argument("--out", default=None, help="folder for the PNGs (default: beside the log)")
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (ConfigError, UsageError) as exc:
+        print(f"offboard: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("offboard: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

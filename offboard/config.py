@@ -1,0 +1,273 @@
+"""YAML -> frozen, validated dataclasses (the edge; the core never reads files).
+
+A config file is a mapping whose keys are the fields of ``offboard.params.Config``. Two keys
+are special:
+
+- ``extends: other.yaml`` deep-merges this file over another (paths relative to this file);
+- ``vehicle: vehicles/x500.yaml`` (a string) loads the vehicle from its own file; a mapping
+  is taken inline.
+
+Every error is a ``ConfigError`` whose text is one line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import re
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin
+
+import yaml
+
+from offboard.params import Config, VehicleParams
+
+
+class ConfigError(Exception):
+    """A user mistake in a config file or override; its text is one line."""
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-5`` and ``2E3`` as numbers (YAML 1.2), which
+    PyYAML's YAML 1.1 rules would return as strings."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _yaml_load(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+
+
+def _one_line(text: Any) -> str:
+    """User text as it goes into an error message: repr'd if it would break the line."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
+def _key_of(f: dataclasses.Field) -> str:
+    return f.metadata.get("key", f.name)
+
+
+def _check_bounds(value: float, meta: typing.Mapping, where: str) -> None:
+    if "gt" in meta and not value > meta["gt"]:
+        raise ConfigError(f"{where}: must be > {meta['gt']}, got {value}")
+    if "ge" in meta and not value >= meta["ge"]:
+        raise ConfigError(f"{where}: must be >= {meta['ge']}, got {value}")
+    if "lt" in meta and not value < meta["lt"]:
+        raise ConfigError(f"{where}: must be < {meta['lt']}, got {value}")
+    if "le" in meta and not value <= meta["le"]:
+        raise ConfigError(f"{where}: must be <= {meta['le']}, got {value}")
+
+
+def _convert(tp: Any, value: Any, where: str, meta: typing.Mapping) -> Any:
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _convert(inner, value, where, meta)
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(f"{where}: must be one of {', '.join(map(str, choices))}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return build(tp, value, where)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]", meta) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: must be a list of {len(args)}, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]", meta) for i, (a, v) in enumerate(zip(args, value)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: must be an integer, got {value!r}")
+        _check_bounds(value, meta, where)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value}")
+        _check_bounds(value, meta, where)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported field type {tp!r} at {where}")  # a bug in params.py
+
+
+def build(cls: type, data: Any, where: str = ""):
+    """Construct dataclass ``cls`` from a mapping; unknown keys and bad values are errors."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'top level'}: must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {_key_of(f): f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            near = ", ".join(sorted(fields))
+            raise ConfigError(f"{_join(where, _one_line(key))}: unknown key (known: {near})")
+    kwargs = {}
+    for key, f in fields.items():
+        if key in data:
+            kwargs[f.name] = _convert(hints[f.name], data[key], _join(where, key), f.metadata)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:  # cross-field checks in __post_init__ say "key: message"
+        raise ConfigError(f"{_join(where, str(exc))}") from None
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: cannot read (not UTF-8 text at byte {exc.start})") from None
+    try:
+        data = _yaml_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML{at}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    return data
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    path = path.resolve()
+    if path in seen:
+        raise ConfigError(f"{path}: extends: cycle")
+    data = _read_yaml(path)
+    parent = data.pop("extends", None)
+    vehicle = data.get("vehicle")
+    if isinstance(vehicle, str):
+        vpath = (path.parent / vehicle)
+        data["vehicle"] = {"__file__": str(vpath), **_read_yaml(vpath)}
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: extends: must be a file name")
+    return _merge(_load_tree(path.parent / parent, seen + (path,)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` -> (["a", "b", "c"], value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {_one_line(text)}: expected KEY=VALUE, e.g. attitude.gamma1=12")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {_one_line(text)}: bad key {key!r}")
+    try:
+        value = _yaml_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {_one_line(text)}: value is not valid YAML") from None
+    return parts, value
+
+
+def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
+    data = copy.deepcopy(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = data
+        for p in parts[:-1]:
+            child = node.get(p)
+            if child is None:
+                child = node[p] = {}
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {_one_line(text)}: {_one_line(p)} is not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Config:
+    """Load a preset file with ``--set`` overrides into a validated ``Config``."""
+    path = Path(path)
+    data = _load_tree(path)
+    overrides = list(overrides)
+    data = apply_overrides(data, overrides)
+    vehicle = data.get("vehicle")
+    vfile = None
+    if isinstance(vehicle, dict) and "__file__" in vehicle:
+        vfile = vehicle.pop("__file__")
+    try:
+        cfg = build(Config, data)
+    except ConfigError as exc:
+        msg = str(exc)
+        origin = vfile if (vfile and msg.startswith("vehicle.")) else str(path)
+        if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
+            origin = f"{path} (with --set)"
+        raise ConfigError(f"{origin}: {msg}") from None
+    return cfg
+
+
+def load_vehicle(path: str | Path) -> VehicleParams:
+    path = Path(path)
+    try:
+        return build(VehicleParams, _read_yaml(path))
+    except ConfigError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def config_to_dict(cfg: Any) -> Any:
+    """The inverse of ``build``: plain data (YAML keys), for logs and the bus."""
+    if dataclasses.is_dataclass(cfg):
+        return {_key_of(f): config_to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, tuple):
+        return [config_to_dict(v) for v in cfg]
+    return cfg
+
+
+def replace_path(cfg: Any, dotted: str, value: Any) -> Any:
+    """A copy of ``cfg`` with one key (YAML dotted path) set and re-validated."""
+    data = config_to_dict(cfg)
+    data = apply_overrides(data, [])
+    node = data
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        if not isinstance(node.get(p), dict):
+            raise ConfigError(f"{dotted}: unknown section {p}")
+        node = node[p]
+    if parts[-1] not in node:
+        raise ConfigError(f"{dotted}: unknown key")
+    node[parts[-1]] = value
+    return build(type(cfg), data)

@@ -1,0 +1,205 @@
+"""Typed, frozen parameter sets (pure data; loaded and validated by ``offboard.config``).
+
+Every field carries its unit in its name or comment. Bounds live in the field metadata
+(``gt``, ``ge``, ``le``, ``lt``) and are checked by the loader, which names the file and key.
+Degrees exist only here, at the user-facing edge; the ``*_rad`` properties convert once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+Vec3 = tuple[float, float, float]
+
+
+def _f(default, **bounds):
+    return field(default=default, metadata=bounds)
+
+
+# --- vehicle -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Rigid body and rotors. Rotor i thrust b w_i^2 [N], drag torque c w_i^2 [N m]."""
+
+    name: str = "unnamed"
+    source: str = ""  # where the numbers come from
+    mass_kg: float = _f(3.0, gt=0.0)
+    inertia_kg_m2: Vec3 = _f((1.5, 1.5, 3.0), gt=0.0)  # diagonal of J, FRD
+    frame: Literal["quad_x", "quad_plus"] = "quad_x"
+    arm_length_m: float = _f(0.25, gt=0.0)  # rotor to centre of mass
+    rotor_thrust_coeff: float = _f(1.0e-5, gt=0.0)  # b [N/(rad/s)^2]
+    rotor_drag_coeff: float = _f(1.6e-7, gt=0.0)  # c [N m/(rad/s)^2]
+    rotor_speed_min_rad_s: float = _f(0.0, ge=0.0)
+    rotor_speed_max_rad_s: float = _f(1000.0, gt=0.0)
+    motor_time_constant_s: float = _f(0.02, ge=0.0)  # first-order lag of rotor speed
+    thrust_model_factor: float = _f(0.0, ge=0.0, le=1.0)  # PX4 THR_MDL_FAC
+    hover_throttle: Optional[float] = _f(None, gt=0.0, lt=1.0)  # None: from the thrust curve
+
+    @property
+    def thrust_max_n(self) -> float:
+        return 4.0 * self.rotor_thrust_coeff * self.rotor_speed_max_rad_s**2
+
+    def __post_init__(self) -> None:
+        if self.rotor_speed_min_rad_s >= self.rotor_speed_max_rad_s:
+            raise ValueError("rotor_speed_min_rad_s: must be below rotor_speed_max_rad_s")
+
+
+# --- controller ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PositionGains:
+    """Adaptive backstepping position loop (paper Steps 3 to 6, CONTROL.md outer loop)."""
+
+    law: Literal["paper", "backstepping"] = "paper"  # D5
+    m: Vec3 = _f((0.3, 0.5, 0.6), gt=0.0)  # paper m_xp, m_yp, m_zp [1/s]
+    eta: Vec3 = _f((0.01, 0.01, 0.01), ge=0.0)  # adaptation rates of n_hat
+    n_hat0: Vec3 = _f((1.0, 1.0, 1.0), ge=0.0)  # initial n_hat [1/s]
+    n_max: float = _f(100.0, gt=0.0)  # D8 clamp
+    dead_zone_m_s: float = _f(0.0, ge=0.0)  # D8: adapt only while |e_v| > this
+    bias_enabled: bool = False  # D11
+    bias_gamma: Vec3 = _f((0.5, 0.5, 0.5), ge=0.0)  # d_hat_dot = gamma_d e_v [1/s]
+    bias_max_m_s2: float = _f(3.0, ge=0.0)  # |d_hat| <= this
+    yaw_deg: Optional[float] = None  # D9: None = the trajectory's yaw
+    tilt_max_deg: float = _f(60.0, gt=0.0, lt=90.0)
+    thrust_min_n: float = _f(0.5, ge=0.0)
+    thrust_max_n: Optional[float] = _f(None, gt=0.0)  # None: the vehicle's rotor limit
+    thrust_projection: bool = False  # D13
+    thrust_projection_min_frac: float = _f(0.05, ge=0.0, le=1.0)  # floor as a fraction of |f|
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return math.radians(self.tilt_max_deg)
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    """Adaptive fast terminal sliding mode attitude loop (paper Steps 7 to 9, 11)."""
+
+    gamma1: float = _f(10.0, gt=0.0)
+    gamma2: float = _f(30.0, ge=0.0)
+    gamma3: float = _f(1.0, gt=0.0)
+    yaw_gain_scale: float = _f(1.0, gt=0.0, le=1.0)  # gamma1, gamma2 of the z axis scaled (weak yaw authority)
+    mu1: float = _f(5.0, gt=0.0)  # reaching-law rate (not given by the paper)
+    n: int = _f(3, gt=0)  # r = n / l (paper: 3 / 5)
+    l: int = _f(5, gt=0)
+    eps: float = _f(0.01, gt=0.0, lt=1.0)  # switch point of Delta (not given by the paper)
+    delta: Literal["paper", "smooth"] = "smooth"  # D6
+    switch: Literal["sign", "tanh", "sat"] = "tanh"  # D7
+    phi: float = _f(0.1, gt=0.0)  # boundary layer of tanh / sat
+    lambda_: float = field(default=30.0, metadata={"ge": 0.0, "key": "lambda"})  # K_hat rate
+    K_hat0: Vec3 = _f((0.1, 0.1, 0.1), ge=0.0)
+    K_max: float = _f(50.0, gt=0.0)  # D8 clamp
+    dead_zone: float = _f(0.0, ge=0.0)  # D8: adapt only while |s_i| > this
+    rate_ff: Literal["filter", "flat", "none"] = "filter"  # D12
+    filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d
+    filter_zeta: float = _f(1.0, gt=0.0)
+    torque_max_nm: Optional[Vec3] = _f(None, gt=0.0)  # None: no clamp beyond allocation
+
+    @property
+    def r(self) -> float:
+        return self.n / self.l
+
+    def __post_init__(self) -> None:
+        if not self.n < self.l:
+            raise ValueError("n: must be below l (0 < r = n/l < 1)")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    rate_hz: float = _f(100.0, gt=0.0, le=2000.0)
+    output: Literal["rates", "attitude", "torque"] = "rates"
+    dt_max_s: float = _f(0.1, gt=0.0)  # dt is clamped to this
+
+
+# --- trajectory ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Reference in NED. ``paper``: x = 4 cos(0.1 t), y = 4 cos(0.2 t), z = -(t/15 + 1)."""
+
+    type: Literal["paper", "hover", "circle", "figure8", "waypoints"] = "paper"
+    center_ned_m: Vec3 = (0.0, 0.0, -2.0)  # hover point, circle and figure-eight centre
+    radius_m: float = _f(2.0, gt=0.0)  # circle radius, figure-eight half width
+    period_s: float = _f(20.0, gt=0.0)  # one lap
+    yaw_deg: float = 0.0
+    ramp_s: float = _f(0.0, ge=0.0)  # circle/figure8: smooth speed-up over this time
+    waypoints_ned_m: tuple[Vec3, ...] = ()
+    segment_time_s: Optional[float] = _f(None, gt=0.0)  # None: from cruise_speed_m_s
+    cruise_speed_m_s: float = _f(1.0, gt=0.0)
+    time_offset_s: float = 0.0  # the reference is sampled at t + offset
+
+    @property
+    def yaw_rad(self) -> float:
+        return math.radians(self.yaw_deg)
+
+
+# --- simulation ----------------------------------------------------------------------------
+
+ParamName = Literal["mass", "ixx", "iyy", "izz", "none"]
+
+
+@dataclass(frozen=True)
+class InitialState:
+    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)  # roll, pitch, yaw (ZYX)
+    rate_frd_rad_s: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ParamVariation:
+    """The paper's four time-varying changes a_i sin(w_i t + p_i), added to the plant only."""
+
+    enabled: bool = True
+    scale: float = _f(1.0, ge=0.0)
+    mapping: tuple[ParamName, ParamName, ParamName, ParamName] = ("mass", "ixx", "iyy", "izz")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_rate_hz: float = _f(1000.0, gt=0.0, le=100000.0)
+    duration_s: float = _f(60.0, gt=0.0)
+    settle_time_s: float = _f(10.0, ge=0.0)  # position figures "settled" after this
+    att_settle_time_s: float = _f(5.0, ge=0.0)  # attitude figures "settled" after this
+    seed: int = 0
+    initial: InitialState = InitialState()
+    param_variation: ParamVariation = ParamVariation()
+    motors: bool = False  # rotor speeds with lag and limits; False: F, tau applied directly
+    force_disturbance_ned_n: Vec3 = (0.0, 0.0, 0.0)
+    torque_disturbance_frd_nm: Vec3 = (0.0, 0.0, 0.0)
+    drag_linear_n_s_m: Vec3 = _f((0.0, 0.0, 0.0), ge=0.0)  # per axis, on air-relative velocity
+    drag_quadratic_n_s2_m2: Vec3 = _f((0.0, 0.0, 0.0), ge=0.0)
+    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gust_amplitude_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gust_period_s: float = _f(5.0, gt=0.0)
+    noise_pos_m: float = _f(0.0, ge=0.0)  # standard deviations of the sensor noise
+    noise_vel_m_s: float = _f(0.0, ge=0.0)
+    noise_att_rad: float = _f(0.0, ge=0.0)
+    noise_rate_rad_s: float = _f(0.0, ge=0.0)
+    delay_s: float = _f(0.0, ge=0.0)  # measurement delay seen by the controller
+    ground: bool = True  # the vehicle cannot sink below ground_down_m
+    ground_down_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """Bounds a flight must meet for `demo` (and `simulate --check`) to exit 0."""
+
+    pos_rmse_settled_m_max: float = _f(0.5, gt=0.0)
+    att_err_max_settled_max: float = _f(0.05, gt=0.0)  # |e| of the error quaternion
+    reach_threshold: float = _f(0.01, gt=0.0)  # |s| below this counts as reached
+
+
+@dataclass(frozen=True)
+class Config:
+    gravity_m_s2: float = _f(9.8, gt=0.0)  # one value of g per preset
+    vehicle: VehicleParams = VehicleParams()
+    controller: ControllerConfig = ControllerConfig()
+    position: PositionGains = PositionGains()
+    attitude: AttitudeGains = AttitudeGains()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+    sim: SimConfig = SimConfig()
+    acceptance: Acceptance = Acceptance()
