@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("log")
     pl.add_argument("--out", default=None, help="folder for the PNGs (default: beside the log)")
     pl.set_defaults(func=cmd_plot)
+    from offboard.cli_fly import add_subcommands  # fly, demo
+
+    add_subcommands(sub)
     return p
 
 

@@ -1,2 +1,203 @@
-def main(argv=None) -> int:
+"""``sim-vehicle`` / ``python -m sim_bridge``: the bundled vehicle on a MAVLink UDP link.
+
+    sim-vehicle [--config FILE] [--set KEY=VALUE ...] [--url URL] [--autopilot px4|ardupilot]
+                [--sysid N] [--compid N] [--speed K] [--log-dir DIR] [--duration S]
+                [--home LAT,LON,ALT]
+
+Once the socket is open it prints one line on stdout::
+
+    READY {"url": "udpout:127.0.0.1:14540", "local": "127.0.0.1:40123", "sysid": 1, "compid": 1,
+           "autopilot": "px4", "speed": 1.0, "physics_rate_hz": 1000.0}
+
+Exit status: 0 after SIGINT/SIGTERM or ``--duration``; 2 for a bad config, URL or flag
+(one line on stderr); 1 if the physics diverges.
+
+The loop owns time: a fixed physics step on absolute deadlines ``wall0 + t_sim / K``
+(monotonic clock); it waits in ``select`` on the socket so commands are answered at once.
+When it falls more than 0.25 s (wall) behind, it re-anchors instead of racing to catch up
+and logs an ``overrun`` event; timestamps stay on the simulated clock either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+from offboard.config import ConfigError, load_config
+
+DEFAULT_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard link (design/MAVLINK.md)
+TRUTH_LOG_RATE_HZ = 50.0
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, no usage dump
+        raise _UsageError(message)
+
+
+def _default_config() -> Path:
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "config" / "default.yaml", here / "config" / "default.yaml"):
+        if cand.is_file():
+            return cand
+    return here.parent / "config" / "default.yaml"
+
+
+def _parse_home(text: str):
+    from sim_bridge.mavlink_face import Home
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise _UsageError(f"--home {text!r}: expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise _UsageError(f"--home {text!r}: latitude/longitude out of range")
+    return Home(lat, lon, alt)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="sim-vehicle", description="The bundled simulated vehicle behind a MAVLink face.")
+    p.add_argument("--config", default=None, help="preset YAML (default: config/default.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config key")
+    p.add_argument("--url", default=DEFAULT_URL, help=f"link (default {DEFAULT_URL}); udpout:// or udpin://")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--sysid", type=int, default=1)
+    p.add_argument("--compid", type=int, default=1)
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--log-dir", default=None, help="write vehicle.jsonl and vehicle.tlog here")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (default PX4 SITL's)")
+    return p
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:
+            raise _UsageError("--sysid and --compid must be in 1..255")
+        if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 1000.0):
+            raise _UsageError(f"--speed {args.speed}: must be in 0.01..1000")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
+            raise _UsageError(f"--duration {args.duration}: must be > 0")
+        home = _parse_home(args.home) if args.home else None
+        cfg = load_config(args.config or _default_config(), args.set)
+    except _UsageError as exc:
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
+    from sim_bridge.mavlink_face import FaceError, Home, MavlinkFace, TlogWriter
+    from sim_bridge.vehicle import SimVehicle
+
+    vehicle = SimVehicle(cfg, args.autopilot, args.sysid, args.compid)
+    jsonl = tlog_f = None
+    epoch = time.time()
+    if args.log_dir:
+        d = Path(args.log_dir)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            jsonl = open(d / "vehicle.jsonl", "w", encoding="utf-8")
+            tlog_f = open(d / "vehicle.tlog", "wb")
+        except OSError as exc:
+            print(f"sim-vehicle: error: --log-dir {args.log_dir}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+
+    def log(obj) -> None:
+        if jsonl is not None:
+            jsonl.write(json.dumps(obj, allow_nan=True) + "\n")
+
+    def on_event(e) -> None:
+        log({"type": "event", "t": e.t_s, "kind": e.kind, "text": e.text, "data": e.data})
+
+    try:
+        face = MavlinkFace(vehicle, args.url, home or Home(), TlogWriter(tlog_f, epoch) if tlog_f else None, on_event)
+    except FaceError as exc:
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
+
+    stop = {"sig": None}
+
+    def _stop(signum, _frame) -> None:
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    ready = {"url": args.url, "local": f"{face.local_addr[0]}:{face.local_addr[1]}", "sysid": args.sysid,
+             "compid": args.compid, "autopilot": args.autopilot, "speed": args.speed,
+             "physics_rate_hz": cfg.sim.physics_rate_hz}
+    from offboard.config import config_to_dict
+    log({"type": "start", "wall_epoch_s": epoch, **ready, "config": config_to_dict(cfg)})
+    print("READY " + json.dumps(ready), flush=True)
+    rc = 0
+    try:
+        rc = _run(vehicle, face, args.speed, args.duration, log, stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        ap = vehicle.ap
+        log({"type": "end", "t": vehicle.t, "counters": ap.counters, "accepted": ap.accepted,
+             "sent": face.sent, "received": face.received, "bad": face.bad})
+        face.close()
+        for f in (jsonl, tlog_f):
+            if f is not None:
+                f.close()
+    return rc
+
+
+def _run(vehicle, face, speed: float, duration: Optional[float], log, stop) -> int:
+    dt = vehicle.dt
+    log_every = max(1, int(round(1.0 / (TRUTH_LOG_RATE_HZ * dt))))
+    wall0 = time.monotonic()
+    sim0 = vehicle.t
+    face.tick(vehicle.t)
+    while stop["sig"] is None:
+        if duration is not None and vehicle.t >= duration - 0.5 * dt:
+            return 0
+        target = sim0 + (time.monotonic() - wall0) * speed
+        while vehicle.t + 0.5 * dt <= target and stop["sig"] is None:
+            face.poll(vehicle.t)
+            vehicle.step()
+            if vehicle.events or vehicle.ap.events:
+                face.events(vehicle.t, vehicle.drain_events())
+            face.tick(vehicle.t)
+            if vehicle.k % log_every == 0:
+                _log_truth(vehicle, log)
+                if not vehicle.finite():
+                    log({"type": "event", "t": vehicle.t, "kind": "diverged", "text": "physics not finite", "data": {}})
+                    print(f"sim-vehicle: error: physics diverged at t = {vehicle.t:.3f} s", file=sys.stderr)
+                    return 1
+            if duration is not None and vehicle.t >= duration - 0.5 * dt:
+                return 0
+        now = time.monotonic()
+        lag = (target - vehicle.t) / speed  # wall seconds behind
+        if lag > 0.25:
+            log({"type": "event", "t": vehicle.t, "kind": "overrun", "text": f"{lag:.3f} s behind; re-anchored",
+                 "data": {"lag_s": lag}})
+            wall0, sim0 = now, vehicle.t
+        timeout = wall0 + (vehicle.t + dt - sim0) / speed - now
+        if timeout > 0.0:
+            try:
+                select.select([face.fileno()], [], [], timeout)
+            except InterruptedError:
+                pass
+        face.poll(vehicle.t)
     return 0
+
+
+def _log_truth(vehicle, log) -> None:
+    x = vehicle.plant.x
+    ap = vehicle.ap
+    act = vehicle.actuation
+    log({"type": "truth", "t": vehicle.t, "k": vehicle.k, "pos": x[0:3], "vel": x[3:6], "q": x[6:10],
+         "rate": x[10:13], "rotor": x[13:17], "thrust_n": act.thrust_n, "torque_nm": [float(c) for c in act.torque_frd_nm],
+         "armed": ap.armed, "mode": ap.mode, "on_ground": vehicle.plant.on_ground})

@@ -1,0 +1,8 @@
+"""``python -m offboard`` = the ``offboard`` console script (imports ``offboard.cli`` as a
+module, so its exception classes are the ones ``main`` catches)."""
+
+import sys
+
+from offboard.cli import main
+
+sys.exit(main())

@@ -1,0 +1,244 @@
+"""`offboard fly` and `offboard demo` (wired into ``offboard.cli.build_parser`` through
+:func:`add_subcommands`).
+
+Exit codes as the rest of the CLI: 0 done (demo: and the acceptance bounds met), 1 failed
+or failsafe, 2 a user mistake (bad URL, no vehicle, bad config), 130 interrupted (after the
+vehicle was switched to Hold/Land).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+READY_TIMEOUT_S = 15.0
+
+
+def _usage(msg: str) -> Exception:
+    from offboard.cli import UsageError
+
+    return UsageError(msg)
+
+
+def _load(config: str, overrides: list[str]):
+    from offboard.cli import _resolve_config
+    from offboard.flight_params import load_flight_config
+
+    return load_flight_config(_resolve_config(config), overrides)
+
+
+class _Interrupt:
+    """SIGINT sets a flag the loop reads once per cycle (the mission then commands
+    Hold/Land before exiting); a second SIGINT while that is going on is ignored."""
+
+    def __init__(self) -> None:
+        self.reason: Optional[str] = None
+        self._old = None
+
+    def __enter__(self) -> "_Interrupt":
+        self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.reason = "interrupted (SIGINT)"
+
+    def __call__(self) -> Optional[str]:
+        return self.reason
+
+    def __exit__(self, *exc) -> None:
+        signal.signal(signal.SIGINT, self._old)
+
+
+def _log(quiet: bool):
+    def log(s: str) -> None:
+        if not quiet:
+            print(f"offboard: {s}", file=sys.stderr, flush=True)
+    return log
+
+
+def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
+                title: str, extra: Optional[dict] = None, quiet: bool = False) -> int:
+    from offboard import link as L
+    from offboard.flight import FlightSetupError, accepted, fly, write_outputs
+
+    if duration is not None and not duration > 0:
+        raise _usage(f"--duration: must be > 0, got {duration}")
+    try:
+        L.parse_url(url)
+    except L.LinkUrlError as exc:
+        raise _usage(str(exc)) from None
+    with _Interrupt() as intr:
+        try:
+            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet))
+        except FlightSetupError as exc:
+            raise _usage(str(exc)) from None
+    fig = dict(res.figures)
+    fig["wall_s"] = res.wall_s
+    fig["real_time_factor"] = (fig["sim_s"] / res.wall_s) if res.wall_s > 0 and fig.get("sim_s") else None
+    fig["loop"] = res.loop
+    fig["mode_changes"] = res.mode_changes
+    fig["phases"] = res.phases
+    fig["flavour"] = res.flavour
+    fig["output"] = fcfg.base.controller.output
+    fig["exit_reason"] = res.reason
+    fig["accepted"] = accepted(res.figures, fcfg.base)
+    if extra:
+        fig.update(extra)
+    if out:
+        fig["files"] = write_outputs(res, Path(out), title)
+        Path(out, "summary.json").write_text(json.dumps(fig, indent=2, default=float) + "\n")
+    if as_json:
+        print(json.dumps(fig, default=float))
+    else:
+        _print(fig)
+    if res.exit_code != 0:
+        print(f"offboard: failsafe: {res.reason}", file=sys.stderr)
+        return EXIT_INTERRUPTED if intr.reason else EXIT_FAILED
+    return EXIT_OK if fig["accepted"] else EXIT_FAILED
+
+
+def _print(fig: dict) -> None:
+    from offboard.cli import _fmt, _print_summary
+
+    if fig.get("sim_s") is not None and "pos_rmse_m" in fig:
+        _print_summary(fig)
+    lp = fig["loop"]
+    print(f"  {'loop rate':<32} {_fmt(lp['rate_hz'])} Hz, {lp['cycles']} cycles")
+    print(f"  {'period jitter p50/p99/max':<32} {_fmt(lp['jitter_p50_ms'])} / {_fmt(lp['jitter_p99_ms'])} / "
+          f"{_fmt(lp['jitter_max_ms'])} ms")
+    print(f"  {'missed deadlines':<32} {lp['missed_deadlines']}")
+    print(f"  {'latency p50/p99 (rx -> tx)':<32} {_fmt(lp['latency_p50_ms'])} / {_fmt(lp['latency_p99_ms'])} ms")
+    rates = ", ".join(f"{k} {v:.0f}" for k, v in lp["rx_rates_hz"].items())
+    print(f"  {'telemetry rates [Hz]':<32} {rates}")
+    print(f"  {'modes':<32} " + " -> ".join(m["mode"] for m in fig["mode_changes"]))
+    print(f"  {'result':<32} {fig['exit_reason']}")
+
+
+def cmd_fly(args) -> int:
+    fcfg = _load(args.config, args.overrides)
+    return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})")
+
+
+# --- demo ------------------------------------------------------------------------------------
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()
+
+
+# The demo's vehicle starts level and at rest on the ground (the preset's initial roll is the
+# paper's in-air initialisation error, meaningless for a take-off).
+DEMO_VEHICLE_SETS = ("sim.initial.rpy_deg=[0,0,0]", "sim.initial.pos_ned_m=[0,0,0]")
+
+
+def vehicle_command(port: int, autopilot: str, config: str, log_dir: Optional[Path] = None,
+                    extra: tuple[str, ...] = ()) -> list[str]:
+    """The bundled vehicle's command line (``python -m sim_bridge``), sending to our port."""
+    cmd = [sys.executable, "-m", "sim_bridge", "--autopilot", autopilot, "--url", f"udpout:127.0.0.1:{port}",
+           "--config", config]
+    for s in DEMO_VEHICLE_SETS:
+        cmd += ["--set", s]
+    if log_dir is not None:
+        cmd += ["--log-dir", str(log_dir)]
+    return cmd + list(extra)
+
+
+def start_vehicle(cmd: list[str], timeout_s: float = READY_TIMEOUT_S) -> tuple[subprocess.Popen, dict]:
+    """Start it and wait for its ``READY {json}`` line; RuntimeError if it does not come."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.monotonic() + timeout_s
+    buf = ""
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = (proc.stderr.read() or "").strip().splitlines()
+            raise RuntimeError(f"bundled vehicle exited ({proc.returncode}): {err[-1] if err else 'no message'}")
+        r, _, _ = select.select([proc.stdout], [], [], 0.1)
+        if not r:
+            continue
+        line = proc.stdout.readline()
+        buf = line.strip()
+        if buf.startswith("READY"):
+            try:
+                info = json.loads(buf[len("READY"):].strip() or "{}")
+            except ValueError:
+                info = {}
+            return proc, info
+    stop_vehicle(proc)
+    raise RuntimeError(f"bundled vehicle not READY within {timeout_s:g} s")
+
+
+def stop_vehicle(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=3.0)
+    for f in (proc.stdout, proc.stderr):
+        if f is not None:
+            f.close()
+
+
+DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
+
+
+def cmd_demo(args) -> int:
+    from offboard.cli import _resolve_config
+
+    overrides = [f"controller.output={args.output}", f"controller.rate_hz={DEMO_RATE_HZ[args.output]:g}"]
+    overrides += args.overrides
+    if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
+        overrides.append("mission.set_guid_options=true")
+    fcfg = _load(args.config, overrides)
+    port = free_udp_port()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out)
+    try:
+        proc, info = start_vehicle(cmd)
+    except (RuntimeError, OSError) as exc:
+        print(f"offboard: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    try:
+        return _run_flight(fcfg, f"udpin://127.0.0.1:{port}", args.duration, str(out), args.json,
+                           f"(demo, {args.autopilot}, {args.output})",
+                           extra={"vehicle": info, "autopilot": args.autopilot})
+    finally:
+        stop_vehicle(proc)
+
+
+def add_subcommands(sub) -> None:
+    """Add `fly` and `demo` to the `offboard` subparsers."""
+    from offboard.cli import _add_config_args
+
+    f = sub.add_parser("fly", help="fly a MAVLink vehicle (PX4/ArduPilot SITL, real, or bundled)")
+    f.add_argument("--url", required=True, help="link, e.g. udpin://0.0.0.0:14540 (pymavlink spellings too)")
+    _add_config_args(f)
+    f.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    f.add_argument("--out", default=None, help="folder for flight.csv, summary.json and plots")
+    f.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
+    f.set_defaults(func=cmd_fly)
+
+    d = sub.add_parser("demo", help="start the bundled vehicle and fly the paper's trajectory over UDP")
+    _add_config_args(d)
+    d.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    d.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
+    d.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
+    d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
+    d.set_defaults(func=cmd_demo)

@@ -1,0 +1,338 @@
+"""``fly``: the offboard loop against a MAVLink vehicle (the edge that owns time and I/O).
+
+One thread. Every tick of the :class:`~offboard.loop.Scheduler` (cfg.controller.rate_hz):
+read what arrived (while waiting for the tick, so receive times are arrival times), build
+an :class:`~offboard.mission.Observation`, step the mission, run the cascade on a new state
+(dt from the vehicle's timestamps), guard the command, send it, log the cycle.
+On a cycle without a new state the last command is sent again (the stream never gaps).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from offboard import link as L
+from offboard.control.cascade import Cascade
+from offboard.flight_params import FlightConfig
+from offboard.loop import Command, LoopStats, SafetyError, SafetyGuard, Scheduler, StaleWatch, VehicleClock
+from offboard.metrics import flight_figures
+from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
+from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
+from offboard.trajectory import make_trajectory
+
+# message ids (common.xml)
+MSG_ATTITUDE_QUATERNION = 31
+MSG_LOCAL_POSITION_NED = 32
+MSG_EXTENDED_SYS_STATE = 245
+
+TRACK_PHASES = (Phase.TAKEOFF, Phase.FLY)
+
+
+class FlightSetupError(Exception):
+    """No vehicle, bad URL, or a vehicle set up so that the flight must not start (one line)."""
+
+
+@dataclass
+class FlightResult:
+    exit_code: int
+    reason: str
+    figures: dict
+    loop: dict
+    mode_changes: list
+    phases: list
+    columns: dict = field(default_factory=dict)
+    flavour: str = ""
+    wall_s: float = 0.0
+
+
+class _Record:
+    def __init__(self) -> None:
+        self.columns: dict[str, list] = {}
+
+    def add(self, **values) -> None:
+        for k, v in values.items():
+            self.columns.setdefault(k, []).append(v)
+
+
+_NAN3 = np.full(3, np.nan)
+_NAN4 = np.full(4, np.nan)
+
+
+def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
+        clock: Callable[[], float] = time.monotonic, interrupt: Callable[[], Optional[str]] = lambda: None,
+        log: Callable[[str], None] = lambda s: None) -> FlightResult:
+    """Fly the mission; FlightSetupError before anything was commanded, else a result."""
+    cfg = fcfg.base
+    lp, sp, mp = fcfg.link, fcfg.safety, fcfg.mission
+    output = cfg.controller.output
+    encoder = ENCODERS[output]
+    lu = L.parse_url(url)  # LinkUrlError (a ValueError) for a bad one
+    link = L.MavlinkLink(clock, sysid=lp.sysid, compid=lp.compid)
+    try:
+        link.open(lu)
+    except L.LinkError as exc:
+        raise FlightSetupError(str(exc)) from None
+    t_start = clock()
+    try:
+        try:
+            disc = link.wait_heartbeat(lp.heartbeat_timeout_s)
+        except L.LinkTimeout as exc:
+            raise FlightSetupError(str(exc)) from None
+        flavour = disc.flavour
+        target = (disc.sysid, disc.compid)
+        log(f"found {flavour} autopilot {disc.sysid}/{disc.compid} on {lu}")
+        agg = L.TelemetryAggregator(target, own_sysid=lp.sysid, own_compid=lp.compid)
+        stats = LoopStats(1.0 / cfg.controller.rate_hz)
+
+        def feed(msgs, rx_s):
+            for m in msgs:
+                agg.update(m, rx_s)
+                stats.received(m.get_type(), rx_s)
+
+        link.on_message = lambda m: feed([m], clock())
+        guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, log)
+        if mp.hover_throttle_param:
+            cfg = _hover_from_params(link, flavour, cfg, log)
+        if lp.request_intervals:
+            hz = lp.state_rate_hz or min(cfg.controller.rate_hz, 250.0)
+            for mid, rate in ((MSG_ATTITUDE_QUATERNION, hz), (MSG_LOCAL_POSITION_NED, hz),
+                              (MSG_EXTENDED_SYS_STATE, 5.0)):
+                try:
+                    res = link.set_message_interval(mid, rate, timeout_s=1.0)
+                    if res != L.MAV_RESULT_ACCEPTED:
+                        log(f"warning: SET_MESSAGE_INTERVAL {mid} at {rate:g} Hz: MAV_RESULT {res}")
+                except L.LinkTimeout:
+                    log(f"warning: no ACK for SET_MESSAGE_INTERVAL {mid}")
+        link.on_message = None
+        return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
+                    clock, interrupt, log, t_start)
+    finally:
+        link.close()
+
+
+def _thrust_semantics(link, flavour, output, allow_set, log) -> bool:
+    """ArduPilot: SET_ATTITUDE_TARGET.thrust is thrust only with GUID_OPTIONS bit 3 (8);
+    read it, set it when allowed, refuse to fly otherwise (design/MAVLINK.md)."""
+    if flavour != "ardupilot" or output == "torque":
+        return False
+    bit = L.GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST
+    try:
+        value = int(link.param_get("GUID_OPTIONS", timeout_s=2.0))
+    except L.LinkTimeout:
+        raise FlightSetupError("ArduPilot did not answer GUID_OPTIONS; cannot tell whether "
+                               "SET_ATTITUDE_TARGET.thrust means thrust or climb rate") from None
+    if value & bit:
+        return True
+    if not allow_set:
+        raise FlightSetupError(f"ArduPilot GUID_OPTIONS = {value}: bit 3 (8) is clear, so thrust would be "
+                               f"read as climb rate; set it, or allow it with --set mission.set_guid_options=true")
+    link.param_set("GUID_OPTIONS", value | bit, timeout_s=2.0)
+    log(f"set GUID_OPTIONS {value} -> {value | bit}")
+    return True
+
+
+def _hover_from_params(link, flavour, cfg, log):
+    name = "MPC_THR_HOVER" if flavour == "px4" else "MOT_THST_HOVER"
+    try:
+        h = float(link.param_get(name, timeout_s=2.0))
+    except L.LinkTimeout:
+        log(f"warning: no {name}; hover throttle from the config")
+        return cfg
+    if not 0.0 < h < 1.0:
+        log(f"warning: {name} = {h} ignored")
+        return cfg
+    log(f"hover throttle {name} = {h:g}")
+    return replace(cfg, vehicle=replace(cfg.vehicle, hover_throttle=h))
+
+
+def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
+         clock, interrupt, log, t_start) -> FlightResult:
+    sp, mp = fcfg.safety, fcfg.mission
+    traj = make_trajectory(cfg.trajectory)
+    duration = duration_s or mp.duration_s or cfg.sim.duration_s
+    mission = Mission(mp, flavour, traj, duration, sp.failsafe_mode)
+    cascade = Cascade(cfg)
+    authority = torque_authority_nm(cfg.vehicle)
+    guard = SafetyGuard(sp)
+    vclock = VehicleClock(cfg.controller.dt_max_s)
+    stale = StaleWatch(sp.stale_after_s)
+    rec = _Record()
+    mode_changes: list[dict] = []
+    last_mode: Optional[str] = None
+
+    def sleep(seconds: float) -> None:  # wait on the socket; timestamp what arrives
+        link._wait(seconds)  # noqa: SLF001 - see report: MavlinkLink lacks a public wait
+        feed(link.poll(), clock())
+
+    sched = Scheduler(1.0 / cfg.controller.rate_hz, clock, sleep)
+    last_cmd: Optional[Command] = None
+    last_state_t: Optional[float] = None
+    last_out = None
+    last_hb = -math.inf
+    prev_phase = None
+    result_code, reason = 1, "loop ended"
+    while True:
+        k = sched.wait()
+        t_cycle = clock()
+        stats.cycle(k, t_cycle)
+        feed(link.poll(), t_cycle)
+        if t_cycle - last_hb >= 1.0:
+            link.send_heartbeat()
+            last_hb = t_cycle
+        hb = agg.heartbeat
+        if hb is not None and hb.mode != last_mode:
+            last_mode = hb.mode
+            mode_changes.append({"t": round(t_cycle - t_start, 3), "mode": hb.mode})
+            log(f"mode {hb.mode}")
+        state = agg.state()
+        stale.observe(None if state is None else state.t_s, t_cycle)
+        fresh = state is not None and not stale.stale(t_cycle)
+        if state is not None and stale.stale(t_cycle):
+            stats.stale_cycles += 1
+        phase_now = mission.phase
+        error = None
+        if state is not None and fresh:
+            try:
+                guard.check_state(state, in_flight=phase_now in TRACK_PHASES)
+            except SafetyError as exc:
+                error = str(exc)
+        obs = Observation(
+            now_s=t_cycle, state=state, fresh=fresh, armed=agg.armed, mode=agg.mode,
+            landed_state=None if agg.landed is None else agg.landed.landed_state,
+            acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
+            interrupt=interrupt(), error=error)
+        act = mission.step(obs)
+        if act.phase != prev_phase:
+            log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
+            prev_phase = act.phase
+        new_state = state is not None and state.t_s != last_state_t
+        cmd = None
+        out = None
+        dt = 0.0
+        if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
+            if new_state:
+                dt = vclock.step(state.t_s)
+                last_state_t = state.t_s
+                out = cascade.update(state, act.reference, dt)
+                last_out = out
+                raw = command_of(out, authority) if out.valid else _nan_command()
+            else:
+                raw = last_cmd if last_cmd is not None else None
+            if raw is not None:
+                try:
+                    cmd = guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
+                except SafetyError as exc:
+                    # the mission sees it next cycle as an error -> FAILSAFE
+                    mission_error = str(exc)
+                    cmd = None
+                    act = mission.step(replace(obs, error=mission_error))
+        elif act.setpoint == Setpoint.IDLE and fresh:
+            if new_state:
+                vclock.step(state.t_s)
+                last_state_t = state.t_s
+            cmd = idle_command(mp.ground_idle_thrust)
+        t_tx = None
+        if cmd is not None:
+            try:
+                link.send(encoder(link.codec, target, link.time_boot_ms(), cmd, flavour, guid_thrust))
+            except L.ThrustSemanticsError as exc:
+                act = mission.step(replace(obs, error=str(exc)))
+            else:
+                t_tx = clock()
+                rx = None
+                if new_state and agg.attitude is not None and agg.position is not None:
+                    rx = max(agg.attitude.rx_s, agg.position.rx_s)
+                stats.command_sent(rx, t_tx)
+                last_cmd = cmd
+        if act.command is not None:
+            link.send(link.codec.command_long(target[0], target[1], act.command[0], act.command[1]))
+        # log the cycle
+        o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
+        ref = act.reference
+        fly0 = mission.fly_epoch_vehicle_s
+        rec.add(
+            wall=t_cycle - t_start, tick=k, phase=PHASE_CODE[act.phase], new_state=bool(new_state),
+            t_vehicle=np.nan if state is None else state.t_s,
+            t=(state.t_s - fly0) if (state is not None and fly0 is not None)
+            else (np.nan if act.traj_t_s is None else act.traj_t_s),
+            dt=dt, pos=_NAN3 if state is None else state.pos_ned_m, vel=_NAN3 if state is None else state.vel_ned_m_s,
+            q=_NAN4 if state is None else state.q_wxyz, rate=_NAN3 if state is None else state.rate_frd_rad_s,
+            ref_pos=_NAN3 if ref is None else ref.pos_ned_m, ref_vel=_NAN3 if ref is None else ref.vel_ned_m_s,
+            q_d=_NAN4 if o is None else o.q_d_wxyz, e_pos=_NAN3 if o is None else o.e_pos_ned_m,
+            e_vel=_NAN3 if o is None else o.e_vel_ned_m_s, e_att=_NAN3 if o is None else o.e_att,
+            s=_NAN3 if o is None else o.s, K_hat=_NAN3 if o is None else o.K_hat,
+            n_hat=_NAN3 if o is None else o.n_hat, d_hat=_NAN3 if o is None else o.d_hat,
+            thrust_n=np.nan if o is None else o.thrust_n, torque=_NAN3 if o is None else o.torque_frd_nm,
+            saturated=bool(o is not None and (o.limits.thrust_clamped or o.limits.tilt_clamped
+                                              or o.limits.torque_clamped)),
+            cmd_rate=_NAN3 if cmd is None else cmd.rate_frd_rad_s, cmd_q=_NAN4 if cmd is None else cmd.q_d_wxyz,
+            cmd_torque=_NAN3 if cmd is None else cmd.torque_norm,
+            cmd_thrust=np.nan if cmd is None else cmd.thrust_norm,
+            work_ms=(clock() - t_cycle) * 1e3,
+            latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3,
+        )
+        stats.work(clock() - t_cycle)
+        if act.finished:
+            result_code, reason = act.exit_code, act.reason
+            break
+    stats.missed = sched.missed
+    cols = {k: np.asarray(v) for k, v in rec.columns.items()}
+    figures = _figures(cols, cfg)
+    return FlightResult(result_code, reason, figures, stats.as_dict(), mode_changes,
+                        [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
+                        cols, flavour, clock() - t_start)
+
+
+def _nan_command() -> Command:
+    n = np.full(3, np.nan)
+    return Command(n, np.full(4, np.nan), math.nan, n, math.nan)
+
+
+def _figures(cols: dict, cfg) -> dict:
+    """The figures of ``simulate`` over the FLY phase's fresh cycles (t = trajectory clock)."""
+    if not cols:
+        return {}
+    sel = (cols["phase"] == PHASE_CODE[Phase.FLY]) & cols["new_state"].astype(bool)
+    sel &= np.isfinite(cols["e_pos"]).all(axis=1)
+    K0 = float(min(cfg.attitude.K_hat0))
+    f = flight_figures(cols["t"][sel], cols["e_pos"][sel], cols["e_att"][sel], cols["s"][sel],
+                       cols["torque"][sel], cols["K_hat"][sel] if sel.any() else np.zeros((1, 3)),
+                       cols["n_hat"][sel] if sel.any() else np.zeros((1, 3)), cols["saturated"][sel],
+                       cols["pos"][sel], cfg.sim.settle_time_s, cfg.sim.att_settle_time_s,
+                       cfg.acceptance.reach_threshold, cfg.attitude.mu1, K0, 0,
+                       bool(sel.any() and not np.isfinite(cols["cmd_thrust"][sel]).all()))
+    return f.as_dict()
+
+
+def accepted(figures: dict, cfg) -> bool:
+    acc = cfg.acceptance
+    return bool(figures and not figures.get("nan") and figures.get("pos_rmse_settled_m") is not None
+                and figures["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max
+                and figures.get("att_err_max_settled") is not None
+                and figures["att_err_max_settled"] <= acc.att_err_max_settled_max)
+
+
+def write_outputs(res: FlightResult, out_dir: Path, title: str) -> list[str]:
+    """flight.csv (every cycle) and the plots (takeoff + fly cycles)."""
+    from offboard.logio import write_csv
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(out_dir / "flight.csv", res.columns)
+    written = [str(out_dir / "flight.csv")]
+    try:
+        from offboard.plots import write_plots
+
+        c = res.columns
+        sel = np.isin(c["phase"], [PHASE_CODE[Phase.TAKEOFF], PHASE_CODE[Phase.FLY]]) & np.isfinite(c["e_pos"]).all(axis=1)
+        if sel.any():
+            sub = {k: v[sel] for k, v in c.items()}
+            written += [str(p) for p in write_plots(sub, out_dir, title)]
+    except RuntimeError as exc:
+        written.append(f"(no plots: {exc})")
+    return written

@@ -1,0 +1,155 @@
+"""Config sections of a MAVLink flight (``fly`` / ``demo``): mission, safety, link.
+
+Pure data, like ``offboard.params``; loaded by :func:`load_flight_config`, which reads the
+same YAML preset as ``load_config`` (with ``extends`` and ``--set``) and splits off these
+three sections, so one file carries gains and flight settings. Units in every name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Literal, Optional
+
+from offboard import config as _config
+from offboard.params import Config
+
+Vec2 = tuple[float, float]
+
+
+def _f(default, **bounds):
+    return field(default=default, metadata=bounds)
+
+
+@dataclass(frozen=True)
+class MissionParams:
+    """The mission sequence of ``offboard.mission`` (PX4's offboard protocol)."""
+
+    arm: bool = True  # arm the vehicle if it is not armed (False: wait for the pilot)
+    takeoff: bool = True  # climb to the trajectory start when on the ground
+    takeoff_speed_m_s: float = _f(0.8, gt=0.0)  # peak speed of the min-jerk climb
+    takeoff_time_min_s: float = _f(4.0, gt=0.0)
+    takeoff_settle_s: float = _f(1.0, ge=0.0)  # hover at the start point before the trajectory
+    duration_s: Optional[float] = _f(None, gt=0.0)  # trajectory phase; None: sim.duration_s
+    on_done: Literal["land", "hold"] = "land"
+    warmup_s: float = _f(1.0, ge=1.0)  # PX4: stream >= 1 s before switching (COM_OF_LOSS_T)
+    estimate_timeout_s: float = _f(10.0, gt=0.0)  # for a valid position + attitude estimate
+    command_timeout_s: float = _f(1.0, gt=0.0)  # per attempt, for COMMAND_ACK + HEARTBEAT
+    command_retries: int = _f(4, ge=0)  # extra attempts after the first
+    land_timeout_s: float = _f(60.0, gt=0.0)  # from LAND to landed
+    disarm: bool = True  # disarm when landed (PX4 also auto-disarms, COM_DISARM_LAND)
+    ground_idle_thrust: float = _f(0.0, ge=0.0, lt=1.0)  # setpoint thrust while on the ground
+    set_guid_options: bool = False  # ArduPilot: set GUID_OPTIONS bit 3 if it is clear
+    hover_throttle_param: bool = False  # read MPC_THR_HOVER (PX4) / MOT_THST_HOVER (ArduPilot)
+
+
+@dataclass(frozen=True)
+class SafetyParams:
+    """Guards applied on every cycle (``offboard.loop``)."""
+
+    stale_after_s: float = _f(0.3, gt=0.0)  # no fresh state for this long -> failsafe
+    thrust_min_norm: float = _f(0.05, ge=0.0, lt=1.0)  # in flight
+    thrust_max_norm: float = _f(0.95, gt=0.0, le=1.0)
+    rate_max_deg_s: float = _f(220.0, gt=0.0)  # per axis, commanded body rate
+    tilt_max_deg: float = _f(60.0, gt=0.0, lt=90.0)  # measured tilt beyond it -> failsafe
+    nan_hold_cycles: int = _f(5, ge=0)  # non-finite outputs: repeat the last good one this often
+    fence_center_ne_m: Vec2 = (0.0, 0.0)  # of the horizontal geofence, local NED
+    fence_radius_m: float = _f(30.0, gt=0.0)
+    alt_min_m: float = -1.0  # altitude = -z_ned [m], bounds while flying
+    alt_max_m: float = 30.0
+    failsafe_mode: Literal["land", "hold"] = "land"
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return math.radians(self.tilt_max_deg)
+
+    @property
+    def rate_max_rad_s(self) -> float:
+        return math.radians(self.rate_max_deg_s)
+
+    def __post_init__(self) -> None:
+        if not self.thrust_min_norm < self.thrust_max_norm:
+            raise ValueError("thrust_min_norm: must be below thrust_max_norm")
+        if not self.alt_min_m < self.alt_max_m:
+            raise ValueError("alt_min_m: must be below alt_max_m")
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    """Discovery and telemetry requests."""
+
+    heartbeat_timeout_s: float = _f(5.0, gt=0.0)
+    request_intervals: bool = True  # MAV_CMD_SET_MESSAGE_INTERVAL for what the loop needs
+    state_rate_hz: Optional[float] = _f(None, gt=0.0)  # None: the loop rate (capped at 250)
+    sysid: int = _f(255, ge=1, le=255)
+    compid: int = _f(190, ge=0, le=255)
+
+
+@dataclass(frozen=True)
+class FlightParams:
+    mission: MissionParams = MissionParams()
+    safety: SafetyParams = SafetyParams()
+    link: LinkParams = LinkParams()
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """A preset plus its flight sections."""
+
+    base: Config
+    flight: FlightParams
+
+    @property
+    def mission(self) -> MissionParams:
+        return self.flight.mission
+
+    @property
+    def safety(self) -> SafetyParams:
+        return self.flight.safety
+
+    @property
+    def link(self) -> LinkParams:
+        return self.flight.link
+
+
+_SECTIONS = ("mission", "safety", "link")
+
+
+def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> FlightConfig:
+    """``load_config`` for a file that may also carry ``mission``, ``safety``, ``link``.
+
+    ConfigError (one line, naming the file and key) for anything wrong.
+    """
+    path = Path(path)
+    overrides = list(overrides)
+    base_over = [o for o in overrides if o.split("=", 1)[0].split(".")[0].strip() not in _SECTIONS]
+    flight_over = [o for o in overrides if o not in base_over]
+    data = _config._load_tree(path)  # noqa: SLF001 - same package, same file rules
+    data = _config.apply_overrides(data, flight_over)
+    flight_data = {k: data.pop(k) for k in _SECTIONS if k in data}
+    try:
+        flight = _config.build(FlightParams, flight_data)
+    except _config.ConfigError as exc:
+        origin = f"{path} (with --set)" if flight_over else str(path)
+        raise _config.ConfigError(f"{origin}: {exc}") from None
+    # the rest goes through load_config's own path: write nothing, reuse its checks
+    base = _load_base(path, data, base_over)
+    return FlightConfig(base, flight)
+
+
+def _load_base(path: Path, data: dict, overrides: list[str]) -> Config:
+    """load_config's validation on an already-read tree (without the flight sections)."""
+    data = _config.apply_overrides(data, overrides)
+    vehicle = data.get("vehicle")
+    vfile = None
+    if isinstance(vehicle, dict) and "__file__" in vehicle:
+        vfile = vehicle.pop("__file__")
+    try:
+        return _config.build(Config, data)
+    except _config.ConfigError as exc:
+        msg = str(exc)
+        origin = vfile if (vfile and msg.startswith("vehicle.")) else str(path)
+        if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
+            origin = f"{path} (with --set)"
+        raise _config.ConfigError(f"{origin}: {msg}") from None

@@ -1,0 +1,363 @@
+"""The mission sequence as an explicit state machine (pure: observations in, actions out).
+
+    WAIT_ESTIMATE -> STREAM_WARMUP -> ARM -> SWITCH_MODE -> TAKEOFF -> FLY -> HOLD | LAND
+                                                                         LAND -> DISARM -> DONE
+    any error, staleness, guard or interrupt -> FAILSAFE (Hold or Land first, then exit 1)
+
+PX4's offboard protocol (design/MAVLINK.md, "Offboard"): OFFBOARD is entered only while a
+setpoint fresher than COM_OF_LOSS_T (1 s) exists, so setpoints stream for ``warmup_s``
+(>= 1 s) before the switch; the switch is a MAV_CMD_DO_SET_MODE (176) confirmed by the
+HEARTBEAT's custom_mode (not by the ACK alone), retried on TEMPORARILY_REJECTED or silence.
+Arming is MAV_CMD_COMPONENT_ARM_DISARM (400) param1 = 1, confirmed by base_mode's
+SAFETY_ARMED bit. ArduCopter takes the same commands, with GUIDED for OFFBOARD.
+
+The machine never touches a socket or a clock: the runner (``offboard.flight``) gives it an
+:class:`Observation` per cycle and executes the :class:`Action` it returns (which setpoint
+to stream, which COMMAND_LONG to send).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Mapping, Optional
+
+import numpy as np
+
+from offboard import modes
+from offboard.flight_params import MissionParams
+from offboard.modes import Flavour
+from offboard.trajectory import HoverTrajectory, Trajectory, WaypointTrajectory
+from offboard.types import Reference, VehicleState
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_IN_PROGRESS = 5
+MAV_LANDED_STATE_ON_GROUND = 1  # EXTENDED_SYS_STATE.landed_state
+
+EXIT_DONE, EXIT_FAILSAFE = 0, 1
+
+
+class Phase(str, enum.Enum):
+    WAIT_ESTIMATE = "WAIT_ESTIMATE"
+    STREAM_WARMUP = "STREAM_WARMUP"
+    ARM = "ARM"
+    SWITCH_MODE = "SWITCH_MODE"
+    TAKEOFF = "TAKEOFF"
+    FLY = "FLY"
+    HOLD = "HOLD"
+    LAND = "LAND"
+    DISARM = "DISARM"
+    DONE = "DONE"
+    FAILSAFE = "FAILSAFE"
+
+
+PHASE_CODE = {p: i for i, p in enumerate(Phase)}  # for the CSV
+
+
+class Setpoint(str, enum.Enum):
+    NONE = "none"  # stream nothing
+    IDLE = "idle"  # on the ground: zero rates, idle thrust, level attitude
+    TRACK = "track"  # the controller's output for ``Action.reference``
+
+
+@dataclass(frozen=True)
+class Ack:
+    rx_s: float
+    result: int
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the runner knows at one cycle (local clock ``now_s``; vehicle clock in ``state``)."""
+
+    now_s: float
+    state: Optional[VehicleState] = None  # latest full estimate, None until one exists
+    fresh: bool = False  # the state is not stale
+    armed: Optional[bool] = None  # None until a HEARTBEAT
+    mode: Optional[str] = None
+    landed_state: Optional[int] = None  # None when EXTENDED_SYS_STATE never came
+    acks: Mapping[int, Ack] = field(default_factory=dict)  # latest COMMAND_ACK per command
+    interrupt: Optional[str] = None  # e.g. "interrupted (SIGINT)"
+    error: Optional[str] = None  # a guard's reason (stale, fence, NaN, ...)
+
+    def on_ground(self) -> bool:
+        if self.landed_state is not None and self.landed_state != 0:
+            return self.landed_state == MAV_LANDED_STATE_ON_GROUND
+        return not bool(self.armed)
+
+
+@dataclass(frozen=True)
+class Action:
+    phase: Phase
+    setpoint: Setpoint = Setpoint.NONE
+    reference: Optional[Reference] = None
+    command: Optional[tuple[int, tuple[float, ...]]] = None  # COMMAND_LONG to send now
+    finished: bool = False
+    exit_code: int = EXIT_DONE
+    reason: str = ""
+    traj_t_s: Optional[float] = None  # trajectory clock (vehicle s since FLY began)
+
+
+class _Attempt:
+    """One command until a confirmation: send, re-send every ``timeout_s`` (a rejection
+    waits for the next slot), give up after ``1 + retries`` sends."""
+
+    def __init__(self, what: str, cmd: int, params: tuple[float, ...], timeout_s: float, retries: int) -> None:
+        self.what, self.cmd, self.params = what, cmd, params
+        self.timeout_s, self.retries = timeout_s, retries
+        self.sends = 0
+        self.sent_at: Optional[float] = None
+        self.last_result: Optional[int] = None
+
+    def step(self, obs: Observation) -> tuple[Optional[tuple[int, tuple[float, ...]]], Optional[str]]:
+        """(command to send now or None, failure reason or None)."""
+        ack = obs.acks.get(self.cmd)
+        if ack is not None and self.sent_at is not None and ack.rx_s >= self.sent_at:
+            self.last_result = ack.result
+        if self.sent_at is None or obs.now_s - self.sent_at >= self.timeout_s:
+            if self.sends > self.retries:
+                res = "no COMMAND_ACK" if self.last_result is None else f"last MAV_RESULT {self.last_result}"
+                return None, f"{self.what} not confirmed after {self.sends} attempts ({res})"
+            self.sends += 1
+            self.sent_at = obs.now_s
+            return (self.cmd, self.params), None
+        return None, None
+
+
+class Mission:
+    """The sequence for one flight. ``step(obs)`` once per loop cycle."""
+
+    def __init__(self, p: MissionParams, flavour: Flavour, trajectory: Trajectory, duration_s: float,
+                 failsafe_mode: str = "land") -> None:
+        self.p = p
+        self.flavour = flavour
+        self.trajectory = trajectory
+        self.duration_s = float(duration_s)
+        self.failsafe_mode = failsafe_mode
+        self.phase = Phase.WAIT_ESTIMATE
+        self.t_phase = None  # local time the phase began
+        self.history: list[tuple[float, Phase]] = []
+        self.reason = ""
+        self._attempt: Optional[_Attempt] = None
+        self._hold_ref: Optional[Trajectory] = None  # position hold before the takeoff
+        self._takeoff_traj: Optional[Trajectory] = None
+        self._takeoff_t0: Optional[float] = None  # vehicle time
+        self._takeoff_len = 0.0
+        self._fly_t0: Optional[float] = None  # vehicle time (trajectory epoch)
+        self._ground_start = True
+        self._failsafe_done = False
+        self._start_s: Optional[float] = None
+        self._end_ref: Optional[Reference] = None
+        self._fs_ref: Optional[Reference] = None
+        self._land_since: Optional[float] = None
+
+    # --- helpers ------------------------------------------------------------------------------
+
+    def _enter(self, phase: Phase, now_s: float) -> None:
+        self.phase = phase
+        self.t_phase = now_s
+        self._attempt = None
+        self.history.append((now_s, phase))
+
+    def _mode_cmd(self, name: str, armed: bool) -> tuple[int, tuple[float, ...]]:
+        return MAV_CMD_DO_SET_MODE, modes.do_set_mode_params(self.flavour, name, armed)
+
+    def _attempt_for(self, what: str, cmd: tuple[int, tuple[float, ...]]) -> _Attempt:
+        if self._attempt is None:
+            self._attempt = _Attempt(what, cmd[0], cmd[1], self.p.command_timeout_s, self.p.command_retries)
+        return self._attempt
+
+    def _fail(self, obs: Observation, reason: str) -> Action:
+        self.reason = reason
+        self._enter(Phase.FAILSAFE, obs.now_s)
+        return self._failsafe(obs)
+
+    def _pre_flight_setpoint(self, obs: Observation) -> tuple[Setpoint, Optional[Reference]]:
+        if self._ground_start:
+            return Setpoint.IDLE, None
+        return Setpoint.TRACK, self._hold_ref.sample(0.0) if self._hold_ref else None
+
+    @property
+    def fly_epoch_vehicle_s(self) -> Optional[float]:
+        return self._fly_t0
+
+    # --- the machine ------------------------------------------------------------------------
+
+    def step(self, obs: Observation) -> Action:
+        if self._start_s is None:
+            self._start_s = obs.now_s
+            self._enter(Phase.WAIT_ESTIMATE, obs.now_s)
+        if self.phase == Phase.DONE:
+            return Action(Phase.DONE, finished=True, exit_code=EXIT_DONE)
+        if self.phase == Phase.FAILSAFE:
+            return self._failsafe(obs)
+        if obs.interrupt:
+            return self._fail(obs, obs.interrupt)
+        if obs.error:
+            return self._fail(obs, obs.error)
+        if self.phase not in (Phase.WAIT_ESTIMATE,) and not obs.fresh:
+            return self._fail(obs, "telemetry stale")
+        handler = {
+            Phase.WAIT_ESTIMATE: self._wait_estimate, Phase.STREAM_WARMUP: self._stream_warmup,
+            Phase.ARM: self._arm, Phase.SWITCH_MODE: self._switch_mode, Phase.TAKEOFF: self._takeoff_step,
+            Phase.FLY: self._fly, Phase.HOLD: self._hold, Phase.LAND: self._land, Phase.DISARM: self._disarm,
+        }[self.phase]
+        return handler(obs)
+
+    def _wait_estimate(self, obs: Observation) -> Action:
+        if obs.state is not None and obs.fresh and obs.armed is not None:
+            self._ground_start = obs.on_ground()
+            p0 = obs.state.pos_ned_m
+            self._hold_ref = HoverTrajectory(tuple(float(v) for v in p0), 0.0)
+            self._enter(Phase.STREAM_WARMUP, obs.now_s)
+            return self._stream_warmup(obs)
+        if obs.now_s - self.t_phase > self.p.estimate_timeout_s:
+            return self._fail(obs, f"no valid position and attitude estimate within {self.p.estimate_timeout_s:g} s")
+        return Action(Phase.WAIT_ESTIMATE)
+
+    def _stream_warmup(self, obs: Observation) -> Action:
+        sp, ref = self._pre_flight_setpoint(obs)
+        if obs.now_s - self.t_phase >= self.p.warmup_s:
+            self._enter(Phase.ARM, obs.now_s)
+            return self._arm(obs)
+        return Action(Phase.STREAM_WARMUP, sp, ref)
+
+    def _arm(self, obs: Observation) -> Action:
+        sp, ref = self._pre_flight_setpoint(obs)
+        if obs.armed:
+            self._enter(Phase.SWITCH_MODE, obs.now_s)
+            return self._switch_mode(obs)
+        if not self.p.arm:  # wait for the pilot, as long as the command attempts would last
+            limit = self.p.command_timeout_s * (self.p.command_retries + 1)
+            if obs.now_s - self.t_phase > limit:
+                return self._fail(obs, f"vehicle not armed within {limit:g} s (mission.arm is false)")
+            return Action(Phase.ARM, sp, ref)
+        cmd, err = self._attempt_for("arming", (MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))).step(obs)
+        if err:
+            return self._fail(obs, err)
+        return Action(Phase.ARM, sp, ref, command=cmd)
+
+    def _switch_mode(self, obs: Observation) -> Action:
+        sp, ref = self._pre_flight_setpoint(obs)
+        target = modes.offboard_mode(self.flavour)
+        if obs.mode == target:
+            self._enter(Phase.TAKEOFF, obs.now_s)
+            return self._takeoff_step(obs)
+        cmd, err = self._attempt_for(f"switch to {target}", self._mode_cmd(target, bool(obs.armed))).step(obs)
+        if err:
+            return self._fail(obs, err)
+        return Action(Phase.SWITCH_MODE, sp, ref, command=cmd)
+
+    def _takeoff_step(self, obs: Observation) -> Action:
+        t_v = obs.state.t_s
+        if self._takeoff_traj is None:
+            start = self.trajectory.sample(0.0).pos_ned_m
+            p0 = obs.state.pos_ned_m if self._hold_ref is None else self._hold_ref.sample(0.0).pos_ned_m
+            dist = float(np.linalg.norm(start - p0))
+            if not self.p.takeoff or dist < 1e-3:
+                self._takeoff_len = 0.0
+                self._takeoff_traj = HoverTrajectory(tuple(float(v) for v in start), 0.0)
+            else:
+                # minimum-jerk segment from where it is to the trajectory start (peak speed
+                # = takeoff_speed_m_s), then a hover there for takeoff_settle_s
+                seg = max(dist / self.p.takeoff_speed_m_s * 1.875, self.p.takeoff_time_min_s)
+                self._takeoff_traj = WaypointTrajectory([tuple(p0), tuple(start)], segment_time_s=seg)
+                self._takeoff_len = seg
+            if not self.p.takeoff and self._ground_start:
+                return self._fail(obs, "on the ground and mission.takeoff is false")
+            self._takeoff_t0 = t_v
+        tt = t_v - self._takeoff_t0
+        if tt >= self._takeoff_len + (self.p.takeoff_settle_s if self._takeoff_len > 0 else 0.0):
+            self._fly_t0 = t_v
+            self._enter(Phase.FLY, obs.now_s)
+            return self._fly(obs)
+        return Action(Phase.TAKEOFF, Setpoint.TRACK, self._takeoff_traj.sample(tt), traj_t_s=tt - self._takeoff_len)
+
+    def _fly(self, obs: Observation) -> Action:
+        t = obs.state.t_s - self._fly_t0
+        if t >= self.duration_s:
+            nxt = Phase.LAND if self.p.on_done == "land" else Phase.HOLD
+            self._end_ref = self.trajectory.sample(self.duration_s)
+            self._enter(nxt, obs.now_s)
+            return self._land(obs) if nxt == Phase.LAND else self._hold(obs)
+        return Action(Phase.FLY, Setpoint.TRACK, self.trajectory.sample(t), traj_t_s=t)
+
+    def _switch_to(self, obs: Observation, name: str, phase: Phase) -> tuple[Optional[Action], bool]:
+        """Keep the trajectory's end point streamed while asking for ``name``; (action, done)."""
+        if obs.mode == name:
+            return None, True
+        cmd, err = self._attempt_for(f"switch to {name}", self._mode_cmd(name, bool(obs.armed))).step(obs)
+        if err:
+            return self._fail(obs, err), False
+        return Action(phase, Setpoint.TRACK, self._end_ref, command=cmd), False
+
+    def _hold(self, obs: Observation) -> Action:
+        act, done = self._switch_to(obs, modes.hold_mode(self.flavour), Phase.HOLD)
+        if not done:
+            return act
+        self._enter(Phase.DONE, obs.now_s)
+        return Action(Phase.DONE, finished=True, exit_code=EXIT_DONE, reason="holding")
+
+    def _land(self, obs: Observation) -> Action:
+        name = modes.land_mode(self.flavour)
+        if obs.on_ground() or not obs.armed:
+            self._enter(Phase.DISARM, obs.now_s)
+            return self._disarm(obs)
+        if self._land_since is None:
+            if obs.mode != name:
+                act, _ = self._switch_to(obs, name, Phase.LAND)
+                return act
+            self._land_since = obs.now_s
+        # in LAND the autopilot flies: stream nothing
+        if obs.now_s - self._land_since > self.p.land_timeout_s:
+            return self._fail(obs, f"not landed within mission.land_timeout_s {self.p.land_timeout_s:g} s")
+        return Action(Phase.LAND)
+
+    def _disarm(self, obs: Observation) -> Action:
+        if not obs.armed or not self.p.disarm:
+            self._enter(Phase.DONE, obs.now_s)
+            return Action(Phase.DONE, finished=True, exit_code=EXIT_DONE, reason="landed")
+        cmd, err = self._attempt_for("disarming", (MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))).step(obs)
+        if err:
+            return self._fail(obs, err)
+        return Action(Phase.DISARM, command=cmd)
+
+    def _failsafe(self, obs: Observation) -> Action:
+        """Hold or Land first (confirmed by HEARTBEAT), then finish with exit 1. Nothing to
+        command on a vehicle that is not armed. While the switch is pending a fresh state
+        keeps a position-hold setpoint streaming (never a silent OFFBOARD); a stale one
+        streams nothing, so PX4's own offboard-loss failsafe (COM_OF_LOSS_T) also applies."""
+        fin = Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+        if self._failsafe_done or obs.armed is False or obs.armed is None:
+            self._failsafe_done = True
+            return fin
+        name = (modes.land_mode if self.failsafe_mode == "land" else modes.hold_mode)(self.flavour)
+        if obs.mode == name:
+            self._failsafe_done = True
+            self.reason = f"{self.reason}; vehicle in {name}"
+            return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+        cmd, err = self._attempt_for(f"failsafe switch to {name}", self._mode_cmd(name, True)).step(obs)
+        if err:
+            self._failsafe_done = True
+            self.reason = f"{self.reason}; {err}"
+            return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+        if obs.fresh and obs.state is not None:
+            if self._fs_ref is None:
+                self._fs_ref = HoverTrajectory(tuple(float(v) for v in obs.state.pos_ned_m), 0.0).sample(0.0)
+            return Action(Phase.FAILSAFE, Setpoint.TRACK, self._fs_ref, command=cmd, reason=self.reason)
+        return Action(Phase.FAILSAFE, command=cmd, reason=self.reason)
+
+
+def phase_durations(history: list[tuple[float, Phase]]) -> list[dict]:
+    """[{t, phase}] relative to the first entry (for the JSON summary)."""
+    if not history:
+        return []
+    t0 = history[0][0]
+    return [{"t": round(t - t0, 3), "phase": p.value} for t, p in history]
+
+
+__all__ = ["Phase", "Setpoint", "Ack", "Observation", "Action", "Mission", "PHASE_CODE", "phase_durations",
+           "EXIT_DONE", "EXIT_FAILSAFE"]

@@ -1,0 +1,86 @@
+"""Controller output -> setpoint bytes, one encoder per output mode (design/CONTROL.md,
+"Outputs to an autopilot"; design/MAVLINK.md, "SET_ATTITUDE_TARGET").
+
+- ``rates``: SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude), body rates FRD [rad/s] =
+  the sliding-manifold rate ``w_cmd``, thrust 0..1 through the thrust curve.
+- ``attitude``: SET_ATTITUDE_TARGET with ``q_d`` (FRD in NED, [w,x,y,z]) and thrust; type
+  mask 3 with the yaw-rate feed-forward (the body z component of ``w_d``, PX4 reads it as
+  such; mask 7 would drop it).
+- ``torque``: SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..2] = torque / the vehicle's
+  torque authority per axis (:func:`torque_authority_nm`), controls[3] = thrust 0..1.
+  Only the bundled vehicle takes it (PX4 >= 1.14 removed the message's handling).
+
+Thrust field semantics: PX4 reads SET_ATTITUDE_TARGET.thrust as normalised thrust;
+ArduCopter as climb rate unless GUID_OPTIONS bit 3 is set, which ``link.thrust_field``
+enforces (raises ThrustSemanticsError rather than fly thrust as a climb rate).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from offboard.allocation import allocation_matrix
+from offboard.link import Codec, thrust_field
+from offboard.loop import Command
+from offboard.modes import Flavour
+from offboard.params import VehicleParams
+from offboard.types import ControlOutput
+
+OUTPUTS = ("rates", "attitude", "torque")
+
+
+def torque_authority_nm(v: VehicleParams) -> np.ndarray:
+    """Per-axis torque [N m] that a normalised torque of 1 stands for.
+
+    Row i of the allocation matrix A ([F, tau_x, tau_y, tau_z] = A w^2) sums to zero for the
+    torque rows, so the largest torque about axis i with every w_j^2 in [w_min^2, w_max^2]
+    is (w_max^2 - w_min^2) * (sum of the positive A_ij) = 0.5 sum_j |A_ij| (w_max^2 - w_min^2):
+    full authority about a mid-range thrust. This is the same number as
+    ``offboard.control.px4.torque_max_nm``, so the bundled vehicle decodes it alike.
+    """
+    span = v.rotor_speed_max_rad_s ** 2 - v.rotor_speed_min_rad_s ** 2
+    return 0.5 * np.abs(allocation_matrix(v)[1:4]).sum(axis=1) * span
+
+
+def command_of(out: ControlOutput, authority_nm: np.ndarray) -> Command:
+    """The link-level command of one controller step (limits come later, SafetyGuard)."""
+    return Command(
+        rate_frd_rad_s=np.asarray(out.rate_cmd_frd_rad_s, dtype=float),
+        q_d_wxyz=np.asarray(out.q_d_wxyz, dtype=float),
+        yaw_rate_rad_s=float(out.w_d_frd_rad_s[2]),
+        torque_norm=np.asarray(out.torque_frd_nm, dtype=float) / authority_nm,
+        thrust_norm=float(out.thrust_norm),
+    )
+
+
+def idle_command(thrust_norm: float) -> Command:
+    """On the ground before take-off: level, no rotation, idle thrust."""
+    z = np.zeros(3)
+    return Command(z, np.array([1.0, 0.0, 0.0, 0.0]), 0.0, z, float(thrust_norm))
+
+
+Encoder = Callable[[Codec, tuple[int, int], int, Command, Flavour, bool], bytes]
+
+
+def encode_rates(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Command, flavour: Flavour,
+                 guid_thrust: bool) -> bytes:
+    t = thrust_field(flavour, cmd.thrust_norm, guid_thrust)
+    return codec.rates_thrust(target[0], target[1], time_ms, cmd.rate_frd_rad_s, t)
+
+
+def encode_attitude(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Command, flavour: Flavour,
+                    guid_thrust: bool) -> bytes:
+    t = thrust_field(flavour, cmd.thrust_norm, guid_thrust)
+    return codec.attitude_thrust(target[0], target[1], time_ms, cmd.q_d_wxyz, t, yaw_rate_ff=cmd.yaw_rate_rad_s)
+
+
+def encode_torque(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Command, flavour: Flavour,
+                  guid_thrust: bool) -> bytes:
+    tq = cmd.torque_norm
+    return codec.actuator_controls(target[0], target[1], time_ms * 1000, float(tq[0]), float(tq[1]),
+                                   float(tq[2]), cmd.thrust_norm)
+
+
+ENCODERS: dict[str, Encoder] = {"rates": encode_rates, "attitude": encode_attitude, "torque": encode_torque}

@@ -1,0 +1,621 @@
+"""The bundled vehicle's emulated autopilot: arming, modes, setpoints, failsafes (pure).
+
+No pymavlink, no sockets, no clocks: the MAVLink face decodes messages into plain values and
+passes the simulated time ``t`` (seconds since the vehicle booted) into every call. Every
+state change is returned as an :class:`Event` (drained with :meth:`Autopilot.drain_events`);
+nothing here logs.
+
+Behaviour, per flavour (design/MAVLINK.md, "Offboard"):
+
+- PX4: boots in HOLD (AUTO.LOITER). OFFBOARD is accepted only while a valid setpoint fresher
+  than ``COM_OF_LOSS_T`` exists, else ``MAV_RESULT_TEMPORARILY_REJECTED``; setpoints are
+  received (and keep the stream alive) in every mode but act only in OFFBOARD. When the
+  stream is older than ``COM_OF_LOSS_T`` in OFFBOARD the vehicle falls back to HOLD (its own
+  position hold) and, after ``SIM_FS_LAND_T`` in that failsafe hold, to LAND. (Real PX4's
+  fallback is ``COM_OBL_RC_ACT``; without RC that is Hold. The hold-then-land timer is a
+  bundled-vehicle parameter, not PX4's.)
+- ArduPilot (ArduCopter): boots in LOITER. SET_ATTITUDE_TARGET acts in GUIDED and
+  GUIDED_NOGPS; thrust is a climb rate (0.5 = hold, ``WPNAV_SPEED_UP``/``_DN``) unless
+  ``GUID_OPTIONS`` bit 3 (8) is set; body rates are all three or none. With no target for
+  ``GUID_TIMEOUT`` ArduCopter levels the vehicle and holds zero climb rate, staying in GUIDED;
+  the bundled vehicle then switches to LAND after ``SIM_FS_LAND_T`` (its own addition).
+- Both: auto-disarm on the ground (PX4 ``COM_DISARM_LAND`` after a landing,
+  ``COM_DISARM_PRFLT`` when it never took off; ArduPilot ``DISARM_DELAY``); disarming in
+  the air needs the force magic 21196; arming needs a finite state.
+
+Setpoint checks (a rejected setpoint is counted and never reaches the physics):
+non-finite values, quaternion with ``| |q| - 1 | > 1e-3`` (ArduPilot's check, applied to
+both flavours), a target system/component that is neither ours nor 0, a type mask that uses
+neither attitude nor rates (PX4 takes nothing from it, not even proof of life), ArduPilot
+partial body rates, SET_ACTUATOR_CONTROL_TARGET group other than 0 or controls outside -1..1
+(thrust outside 0..1).
+
+SET_ACTUATOR_CONTROL_TARGET (group 0: roll, pitch, yaw torque in -1..1 of the vehicle's
+per-axis authority, thrust 0..1 through the thrust curve) is the paper's torque loop. PX4
+removed the message in v1.14; only this bundled vehicle (and old PX4) takes it. It acts in
+the flavour's offboard mode (OFFBOARD / GUIDED, GUIDED_NOGPS).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+import numpy as np
+
+from offboard import modes
+from offboard.allocation import Mixer, ThrustCurve, allocation_matrix
+from offboard.control.px4 import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
+from offboard.geometry import q_from_euler_rpy, yaw_of_q
+from offboard.params import VehicleParams
+
+Flavour = Literal["px4", "ardupilot"]
+
+# MAV_RESULT (common.xml)
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
+# MAV_LANDED_STATE (common.xml)
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
+# ATTITUDE_TARGET_TYPEMASK bits (common.xml)
+IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE = 1, 2, 4
+IGNORE_THROTTLE, IGNORE_ATTITUDE = 64, 128
+ARM_FORCE_MAGIC = 21196
+GUID_OPTIONS_THRUST = 8  # ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
+
+UNIT_Q_TOL = 1e-3
+REJECT_KINDS = ("nonfinite", "non_unit_q", "wrong_target", "unsupported_mask", "partial_rates",
+                "bad_group", "out_of_range")
+
+
+# =========================================================================================
+# Parameters
+# =========================================================================================
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str  # at most 16 characters (PARAM_VALUE.param_id)
+    default: float
+    kind: Literal["float", "int"]
+    lo: float
+    hi: float
+    unit: str
+    doc: str
+
+
+def _px4_params(hover: float) -> tuple[ParamSpec, ...]:
+    return (
+        ParamSpec("COM_OF_LOSS_T", 1.0, "float", 0.0, 60.0, "s", "offboard setpoint freshness / loss time"),
+        ParamSpec("COM_DISARM_LAND", 2.0, "float", -1.0, 20.0, "s", "auto-disarm after landing (<0 off)"),
+        ParamSpec("COM_DISARM_PRFLT", 10.0, "float", -1.0, 60.0, "s", "auto-disarm if no takeoff (<0 off)"),
+        ParamSpec("MPC_THR_HOVER", hover, "float", 0.1, 0.8, "norm", "hover thrust of the own position loop"),
+        ParamSpec("MPC_LAND_SPEED", 0.7, "float", 0.1, 5.0, "m/s", "descent speed in LAND"),
+        ParamSpec("MIS_TAKEOFF_ALT", 2.5, "float", 0.0, 100.0, "m", "default takeoff altitude"),
+        ParamSpec("SIM_FS_LAND_T", 10.0, "float", -1.0, 600.0, "s",
+                  "bundled vehicle only: failsafe hold time before LAND (<0 never)"),
+    )
+
+
+def _apm_params(hover: float) -> tuple[ParamSpec, ...]:
+    return (
+        ParamSpec("GUID_OPTIONS", 0, "int", 0, 65535, "bits", "bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust"),
+        ParamSpec("GUID_TIMEOUT", 3.0, "float", 0.1, 5.0, "s", "guided attitude-target timeout"),
+        ParamSpec("DISARM_DELAY", 10.0, "float", 0.0, 127.0, "s", "auto-disarm delay on the ground (0 off)"),
+        ParamSpec("MOT_THST_HOVER", hover, "float", 0.125, 0.6875, "norm", "hover thrust"),
+        ParamSpec("WPNAV_SPEED_UP", 250.0, "float", 10.0, 1000.0, "cm/s", "climb rate at thrust 1"),
+        ParamSpec("WPNAV_SPEED_DN", 150.0, "float", 10.0, 500.0, "cm/s", "descent rate at thrust 0"),
+        ParamSpec("LAND_SPEED", 50.0, "float", 30.0, 200.0, "cm/s", "final descent speed in LAND"),
+        ParamSpec("SIM_FS_LAND_T", 10.0, "float", -1.0, 600.0, "s",
+                  "bundled vehicle only: time after GUID_TIMEOUT before LAND (<0 never)"),
+    )
+
+
+class ParamTable:
+    """The parameters the vehicle honours: ordered, typed, bounded."""
+
+    def __init__(self, specs: tuple[ParamSpec, ...]):
+        self.specs = {s.name: s for s in specs}
+        self.names = tuple(s.name for s in specs)
+        self.values: dict[str, float] = {s.name: (int(s.default) if s.kind == "int" else float(s.default)) for s in specs}
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def set(self, name: str, value: float) -> tuple[bool, str]:
+        spec = self.specs.get(name)
+        if spec is None:
+            return False, f"unknown parameter {name!r}"
+        if not math.isfinite(value):
+            return False, f"{name}: not finite"
+        if spec.kind == "int":
+            if value != int(value):
+                return False, f"{name}: must be an integer"
+            value = int(value)
+        if not spec.lo <= value <= spec.hi:
+            return False, f"{name}: {value} outside [{spec.lo}, {spec.hi}]"
+        self.values[name] = value if spec.kind == "int" else float(value)
+        return True, ""
+
+
+def encode_param_value(flavour: Flavour, spec: ParamSpec, value: float) -> float:
+    """PARAM_VALUE.param_value: PX4 sends INT32 bytewise (the float holds the int's bits,
+    MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot casts (PARAM_ENCODE_C_CAST)."""
+    if spec.kind == "int" and flavour == "px4":
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param_value(flavour: Flavour, spec: ParamSpec, raw: float) -> float:
+    if spec.kind == "int" and flavour == "px4":
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+# =========================================================================================
+# Values in and out
+# =========================================================================================
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    kind: str  # mode, arm, disarm, failsafe, reject, command, param, landed
+    text: str
+    data: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    t_s: float
+    q_wxyz: Optional[np.ndarray]  # None: attitude ignored
+    rate_frd_rad_s: np.ndarray  # ignored components are 0 (use_rate says which)
+    use_rate: tuple[bool, bool, bool]
+    thrust_norm: Optional[float]  # None: throttle ignored (the last one is kept)
+    type_mask: int
+
+
+@dataclass(frozen=True)
+class ActuatorSetpoint:
+    t_s: float
+    torque_norm: np.ndarray  # -1..1
+    thrust_norm: float  # 0..1
+
+
+@dataclass(frozen=True)
+class Actuation:
+    """What goes into the plant: (F, tau) and, with motors, the rotor speed commands."""
+
+    thrust_n: float
+    torque_frd_nm: np.ndarray
+    rotor_cmd_rad_s: Optional[np.ndarray]
+    saturated: bool = False
+
+
+@dataclass(frozen=True)
+class StateIn:
+    """Ground truth the autopilot reads (its 'estimator' is perfect)."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    q_wxyz: np.ndarray
+    rate_frd_rad_s: np.ndarray
+    on_ground: bool
+
+
+# =========================================================================================
+# The autopilot
+# =========================================================================================
+
+class Autopilot:
+    """State machine plus the PX4-style controllers it flies with (offboard.control.px4)."""
+
+    def __init__(self, flavour: Flavour, vehicle: VehicleParams, gravity_m_s2: float, motors: bool,
+                 sysid: int = 1, compid: int = 1):
+        if flavour not in ("px4", "ardupilot"):
+            raise ValueError(f"unknown autopilot flavour {flavour!r}")
+        self.flavour: Flavour = flavour
+        self.sysid, self.compid = sysid, compid
+        self.vehicle = vehicle
+        self.g = gravity_m_s2
+        self.curve = ThrustCurve.for_vehicle(vehicle, gravity_m_s2)
+        self.thrust_max_n = self.curve.thrust_max_n
+        hover = self.curve.to_norm(vehicle.mass_kg * gravity_m_s2)
+        self.params = ParamTable(_px4_params(hover) if flavour == "px4" else _apm_params(hover))
+        self.mixer = Mixer(vehicle) if motors else None
+        self.torque_max = torque_max_nm(allocation_matrix(vehicle), vehicle.rotor_speed_min_rad_s,
+                                        vehicle.rotor_speed_max_rad_s)
+        self.att = AttitudeP()
+        self.rate = RatePID(vehicle.inertia_kg_m2, tuple(self.torque_max))
+        self.pos = PositionVelocityPID(self.curve.to_newton(hover), self.thrust_max_n, gravity_m_s2)
+        self.armed = False
+        self.mode = "HOLD" if flavour == "px4" else "LOITER"
+        self.counters = {k: 0 for k in REJECT_KINDS}
+        self.accepted = 0
+        self.events: list[Event] = []
+        self.attitude_sp: Optional[AttitudeSetpoint] = None
+        self.actuator_sp: Optional[ActuatorSetpoint] = None
+        self.last_sp_t: float = -math.inf  # last valid setpoint of any kind
+        self.last_thrust_norm: float = hover
+        self.hold_sp: Optional[np.ndarray] = None  # position hold / takeoff target
+        self.hold_yaw = 0.0
+        self.failsafe_since: Optional[float] = None  # in a failsafe hold since
+        self.guided_timed_out = False
+        self.guided_takeoff = False  # ArduCopter NAV_TAKEOFF in GUIDED: own position hold
+        self.landed = True
+        self.took_off = False
+        self.ground_since: Optional[float] = 0.0
+        self.armed_at = 0.0
+        self._rate_prev: Optional[np.ndarray] = None
+        self._ang_acc = np.zeros(3)
+        self._sat_pos = np.zeros(3, dtype=bool)
+        self._sat_neg = np.zeros(3, dtype=bool)
+        # last control targets, for the ATTITUDE_TARGET echo
+        self.target_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self.target_rate = np.zeros(3)
+        self.target_thrust_norm = 0.0
+        self.target_mask = 0
+
+    # --- helpers ------------------------------------------------------------------------
+
+    def _event(self, t: float, kind: str, text: str, **data) -> None:
+        self.events.append(Event(t, kind, text, data))
+
+    def drain_events(self) -> list[Event]:
+        ev, self.events = self.events, []
+        return ev
+
+    @property
+    def custom_mode(self) -> int:
+        return modes.custom_mode_of(self.flavour, self.mode)
+
+    @property
+    def offboard_mode_active(self) -> bool:
+        return self.mode == "OFFBOARD" if self.flavour == "px4" else self.mode in ("GUIDED", "GUIDED_NOGPS")
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return LANDED_ON_GROUND
+        if self.mode == "LAND":
+            return LANDED_LANDING
+        if self.mode == "TAKEOFF":
+            return LANDED_TAKEOFF
+        return LANDED_IN_AIR
+
+    def _set_mode(self, t: float, mode: str, reason: str, st: Optional[StateIn] = None) -> None:
+        if mode == self.mode:
+            return
+        old, self.mode = self.mode, mode
+        self.failsafe_since = None
+        self.guided_timed_out = False
+        self.guided_takeoff = False
+        if mode in ("HOLD", "LOITER", "POSCTL", "LAND") and st is not None:
+            self._capture_hold(st)
+        self.pos.reset()
+        self._event(t, "mode", f"mode {old} -> {mode}: {reason}", old=old, new=mode, reason=reason)
+
+    def _capture_hold(self, st: StateIn) -> None:
+        self.hold_sp = np.array(st.pos_ned_m, dtype=float)
+        self.hold_yaw = yaw_of_q(st.q_wxyz)
+
+    def _reject(self, t: float, kind: str, why: str) -> bool:
+        self.counters[kind] += 1
+        self._event(t, "reject", f"setpoint rejected ({kind}): {why}", reason=kind, count=self.counters[kind])
+        return False
+
+    def _target_ok(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.sysid) and target_component in (0, self.compid)
+
+    # --- setpoints ----------------------------------------------------------------------
+
+    def on_attitude_target(self, t: float, target_system: int, target_component: int, type_mask: int,
+                           q_wxyz, rates_frd_rad_s, thrust: float) -> bool:
+        """SET_ATTITUDE_TARGET (#82). Returns True when accepted."""
+        if not self._target_ok(target_system, target_component):
+            return self._reject(t, "wrong_target", f"target {target_system}/{target_component}, we are {self.sysid}/{self.compid}")
+        use_att = not type_mask & IGNORE_ATTITUDE
+        use_rate = (not type_mask & IGNORE_ROLL_RATE, not type_mask & IGNORE_PITCH_RATE, not type_mask & IGNORE_YAW_RATE)
+        use_thr = not type_mask & IGNORE_THROTTLE
+        if not use_att and not any(use_rate):
+            return self._reject(t, "unsupported_mask", f"type_mask {type_mask} ignores attitude and all rates")
+        if self.flavour == "ardupilot" and not use_att and not all(use_rate):
+            return self._reject(t, "partial_rates", f"type_mask {type_mask}: ArduPilot needs all three body rates or none")
+        q = np.asarray(q_wxyz, dtype=float)
+        w = np.asarray(rates_frd_rad_s, dtype=float)
+        used = [thrust] if use_thr else []
+        if use_att:
+            used += list(q)
+        used += [w[i] for i in range(3) if use_rate[i]]
+        if not all(math.isfinite(v) for v in used):
+            return self._reject(t, "nonfinite", "NaN or Inf in a used field")
+        if use_att and abs(float(np.linalg.norm(q)) - 1.0) > UNIT_Q_TOL:
+            return self._reject(t, "non_unit_q", f"|q| = {float(np.linalg.norm(q)):.6f}")
+        if use_thr and not 0.0 <= thrust <= 1.0:
+            # PX4 and ArduPilot clip; the bundled vehicle counts it and rejects, so tests see it
+            return self._reject(t, "out_of_range", f"thrust {thrust} outside 0..1")
+        rates = np.array([w[i] if use_rate[i] else 0.0 for i in range(3)])
+        self.attitude_sp = AttitudeSetpoint(t, q / np.linalg.norm(q) if use_att else None, rates, use_rate,
+                                            float(thrust) if use_thr else None, int(type_mask))
+        self.actuator_sp = None
+        self._fresh_stream(t)
+        return True
+
+    def on_actuator_target(self, t: float, target_system: int, target_component: int, group: int, controls) -> bool:
+        """SET_ACTUATOR_CONTROL_TARGET (#139), group 0 only: controls[0..2] roll/pitch/yaw
+        torque -1..1, controls[3] thrust 0..1."""
+        if not self._target_ok(target_system, target_component):
+            return self._reject(t, "wrong_target", f"target {target_system}/{target_component}, we are {self.sysid}/{self.compid}")
+        if group != 0:
+            return self._reject(t, "bad_group", f"group_mlx {group} (only 0 is taken)")
+        c = [float(v) for v in list(controls)[:4]]
+        if not all(math.isfinite(v) for v in c):
+            return self._reject(t, "nonfinite", "NaN or Inf in controls[0..3]")
+        if not all(-1.0 <= v <= 1.0 for v in c[:3]) or not 0.0 <= c[3] <= 1.0:
+            return self._reject(t, "out_of_range", f"controls {c} outside -1..1 / thrust 0..1")
+        self.actuator_sp = ActuatorSetpoint(t, np.array(c[:3]), c[3])
+        self.attitude_sp = None
+        self._fresh_stream(t)
+        return True
+
+    def _fresh_stream(self, t: float) -> None:
+        self.last_sp_t = t
+        self.accepted += 1
+        if self.flavour == "ardupilot" and self.offboard_mode_active:
+            # ArduCopter resumes following targets as soon as they come back
+            if self.guided_timed_out:
+                self._event(t, "failsafe", "guided: attitude targets resumed", action="RESUME")
+            self.guided_timed_out = False
+            self.guided_takeoff = False
+            self.failsafe_since = None
+
+    def setpoint_fresh(self, t: float) -> bool:
+        if self.flavour == "px4":
+            return t - self.last_sp_t <= self.params["COM_OF_LOSS_T"]
+        return t - self.last_sp_t <= self.params["GUID_TIMEOUT"]
+
+    # --- commands -----------------------------------------------------------------------
+
+    def cmd_arm(self, t: float, arm: bool, force: bool, st: StateIn) -> tuple[int, str]:
+        if arm:
+            if self.armed:
+                return ACCEPTED, "already armed"
+            finite = all(math.isfinite(v) for v in (*st.pos_ned_m, *st.vel_ned_m_s, *st.q_wxyz))
+            if not finite:
+                return DENIED, "arming denied: state estimate not valid"
+            if self.mode == "LAND" and not force:
+                return DENIED, "arming denied: in LAND"
+            if self.flavour == "px4" and self.mode == "OFFBOARD" and not self.setpoint_fresh(t) and not force:
+                return DENIED, "arming denied: no offboard setpoint"
+            self.armed = True
+            self.armed_at = t
+            self.took_off = not st.on_ground
+            self.ground_since = t if st.on_ground else None
+            self.rate.reset()
+            self.pos.reset()
+            self._capture_hold(st)
+            self._event(t, "arm", "armed" + (" (forced)" if force else ""), force=force)
+            return ACCEPTED, "armed"
+        if not self.armed:
+            return ACCEPTED, "already disarmed"
+        if not self.landed and not force:
+            return DENIED, "disarming denied: not landed (use force 21196)"
+        self._disarm(t, "commanded" + (" (forced)" if force else ""))
+        return ACCEPTED, "disarmed"
+
+    def _disarm(self, t: float, reason: str) -> None:
+        self.armed = False
+        self.rate.reset()
+        self.pos.reset()
+        self._event(t, "disarm", f"disarmed: {reason}", reason=reason)
+
+    def cmd_set_mode(self, t: float, mode: Optional[str], st: StateIn) -> tuple[int, str]:
+        """A DO_SET_MODE / SET_MODE request for a canonical mode name (None: not decodable)."""
+        allowed = {"px4": ("OFFBOARD", "HOLD", "LAND", "POSCTL"),
+                   "ardupilot": ("GUIDED", "GUIDED_NOGPS", "LOITER", "LAND")}[self.flavour]
+        if mode is None or mode not in allowed:
+            return DENIED, f"mode {mode} not supported by the bundled vehicle (have {', '.join(allowed)})"
+        if mode == self.mode:
+            return ACCEPTED, f"already in {mode}"
+        if self.flavour == "px4" and mode == "OFFBOARD" and not self.setpoint_fresh(t):
+            age = t - self.last_sp_t
+            return TEMPORARILY_REJECTED, f"OFFBOARD rejected: no setpoint within COM_OF_LOSS_T (last {age:.2f} s ago)"
+        self._set_mode(t, mode, "commanded", st)
+        return ACCEPTED, mode
+
+    def cmd_takeoff(self, t: float, alt_above_home_m: float, st: StateIn) -> tuple[int, str]:
+        if not self.armed:
+            return DENIED, "takeoff denied: disarmed"
+        if not math.isfinite(alt_above_home_m):
+            alt_above_home_m = self.params["MIS_TAKEOFF_ALT"] if self.flavour == "px4" else 2.5
+        self._capture_hold(st)
+        self.hold_sp[2] = -abs(alt_above_home_m)
+        if self.flavour == "px4":
+            self._set_mode(t, "TAKEOFF", "commanded takeoff")
+        elif not self.offboard_mode_active:
+            return DENIED, "takeoff denied: ArduCopter takes off in GUIDED"
+        self.hold_sp[2] = -abs(alt_above_home_m)
+        self.guided_takeoff = self.flavour == "ardupilot"
+        self._event(t, "command", f"takeoff to {alt_above_home_m:.2f} m", alt=alt_above_home_m)
+        return ACCEPTED, "takeoff"
+
+    def cmd_land(self, t: float, st: StateIn) -> tuple[int, str]:
+        self._set_mode(t, "LAND", "commanded land", st)
+        return ACCEPTED, "land"
+
+    def param_set(self, t: float, name: str, value: float) -> tuple[bool, str]:
+        ok, why = self.params.set(name, value)
+        if ok:
+            self._event(t, "param", f"{name} = {self.params[name]}", name=name, value=self.params[name])
+            if name in ("MPC_THR_HOVER", "MOT_THST_HOVER"):
+                self.pos.set_hover_thrust(self.curve.to_newton(self.params[name]))
+        return ok, why
+
+    # --- the control step ---------------------------------------------------------------
+
+    def update(self, st: StateIn, dt: float) -> Actuation:
+        """One control step at simulated time ``st.t_s``: failsafes, then the active law."""
+        t = st.t_s
+        self._update_landed(st)
+        w = np.asarray(st.rate_frd_rad_s, dtype=float)
+        if self._rate_prev is not None and dt > 0.0:  # angular acceleration, 30 Hz low-pass (PX4 IMU_DGYRO_CUTOFF)
+            a = 1.0 - math.exp(-2.0 * math.pi * 30.0 * dt)
+            self._ang_acc += a * ((w - self._rate_prev) / dt - self._ang_acc)
+        self._rate_prev = w.copy()
+        if not self.armed:
+            self.target_thrust_norm = 0.0
+            return self._idle()
+        self._failsafes(st)
+        if not self.armed:
+            return self._idle()
+        if self.landed:  # PX4 and ArduCopter keep the rate integrators at zero on the ground
+            self.rate.reset()
+        if self.offboard_mode_active and self.actuator_sp is not None and self.setpoint_fresh(t):
+            sp = self.actuator_sp
+            torque = sp.torque_norm * self.torque_max
+            return self._output(self.curve.to_newton(sp.thrust_norm), torque)
+        if self.offboard_mode_active and self.attitude_sp is not None and not self.guided_timed_out \
+                and self.setpoint_fresh(t):
+            return self._fly_attitude_sp(st, dt)
+        if self.flavour == "ardupilot" and self.offboard_mode_active and self.guided_takeoff:
+            return self._fly_position_mode(st, dt, takeoff=True)
+        if self.flavour == "ardupilot" and self.offboard_mode_active:
+            # GUIDED without a fresh target (or never one): level, zero climb rate (ArduCopter).
+            q_level = q_from_euler_rpy(0.0, 0.0, yaw_of_q(st.q_wxyz))
+            if self.landed:
+                return self._idle_armed()
+            F = self._climb_thrust(st, 0.0, dt)
+            return self._attitude_thrust(st, q_level, 0.0, F, dt, 4)
+        return self._fly_position_mode(st, dt)
+
+    def _update_landed(self, st: StateIn) -> None:
+        t = st.t_s
+        if st.on_ground and not self.landed:
+            self.landed = True
+            self.ground_since = t
+            self._event(t, "landed", "landed")
+        elif not st.on_ground and self.landed:
+            self.landed = False
+            self.ground_since = None
+            if self.armed:
+                self.took_off = True
+            self._event(t, "landed", "airborne")
+
+    def _failsafes(self, st: StateIn) -> None:
+        t = st.t_s
+        p = self.params
+        # Auto-disarm on the ground.
+        if self.landed and self.ground_since is not None:
+            on_ground_for = t - max(self.ground_since, self.armed_at)
+            if self.flavour == "px4":
+                limit = p["COM_DISARM_LAND"] if self.took_off else p["COM_DISARM_PRFLT"]
+            else:
+                limit = p["DISARM_DELAY"] if p["DISARM_DELAY"] > 0.0 else -1.0
+            if limit >= 0.0 and on_ground_for >= limit and not (self.mode == "TAKEOFF"):
+                self._disarm(t, f"auto-disarm: on the ground for {on_ground_for:.1f} s")
+                if self.mode == "LAND":
+                    self._set_mode(t, "HOLD" if self.flavour == "px4" else "LOITER", "landed and disarmed", st)
+                return
+        if self.flavour == "px4":
+            if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
+                age = t - self.last_sp_t
+                self._set_mode(t, "HOLD", f"failsafe: offboard setpoint lost for {age:.2f} s > COM_OF_LOSS_T", st)
+                self.failsafe_since = t
+                self._event(t, "failsafe", "failsafe: offboard lost > COM_OF_LOSS_T: HOLD", action="HOLD", age_s=age)
+        elif self.offboard_mode_active and not self.guided_timed_out and not self.setpoint_fresh(t) \
+                and self.last_sp_t > -math.inf:
+            self.guided_timed_out = True
+            self.failsafe_since = t
+            self._event(t, "failsafe", "failsafe: no target > GUID_TIMEOUT: level, 0 climb", action="LEVEL",
+                        age_s=t - self.last_sp_t)
+        if self.failsafe_since is not None:
+            land_t = p["SIM_FS_LAND_T"]
+            if land_t >= 0.0 and t - self.failsafe_since >= land_t and self.mode != "LAND":
+                self._set_mode(t, "LAND", f"failsafe: held {land_t:.1f} s after the loss (SIM_FS_LAND_T)", st)
+                self._event(t, "failsafe", "failsafe: held SIM_FS_LAND_T: LAND", action="LAND")
+
+    def _idle(self) -> Actuation:
+        if self.mixer is not None:
+            return Actuation(0.0, np.zeros(3), np.zeros(4))
+        return Actuation(0.0, np.zeros(3), None)
+
+    def _output(self, thrust_n: float, torque: np.ndarray) -> Actuation:
+        thrust_n = min(max(float(thrust_n), 0.0), self.thrust_max_n)
+        torque = np.clip(np.asarray(torque, dtype=float), -self.torque_max, self.torque_max)
+        if self.mixer is None:
+            return Actuation(thrust_n, torque, None)
+        al = self.mixer.allocate(thrust_n, torque)
+        sgn = np.sign(torque)
+        self._sat_pos = np.array([al.rp_scaled, al.rp_scaled, al.yaw_scaled]) & (sgn > 0)
+        self._sat_neg = np.array([al.rp_scaled, al.rp_scaled, al.yaw_scaled]) & (sgn < 0)
+        return Actuation(float(al.wrench[0]), al.wrench[1:].copy(), np.sqrt(al.rotor_speed_sq), al.saturated)
+
+    def _rates_thrust(self, st: StateIn, rate_sp: np.ndarray, thrust_n: float, dt: float) -> Actuation:
+        out = self.rate.update(st.rate_frd_rad_s, rate_sp, self._ang_acc, dt, self._sat_pos, self._sat_neg)
+        if not out.valid:
+            return self._idle()
+        self.target_rate = np.asarray(rate_sp, dtype=float)
+        self.target_thrust_norm = self.curve.to_norm(thrust_n)
+        return self._output(thrust_n, out.torque_frd_nm)
+
+    def _attitude_thrust(self, st: StateIn, q_sp, yaw_rate_ff: float, thrust_n: float, dt: float, mask: int) -> Actuation:
+        rate_sp = self.att.update(st.q_wxyz, q_sp, yaw_rate_ff)
+        if rate_sp is None:
+            return self._idle()
+        self.target_q = np.asarray(q_sp, dtype=float)
+        self.target_mask = mask
+        return self._rates_thrust(st, rate_sp, thrust_n, dt)
+
+    def _climb_thrust(self, st: StateIn, climb_m_s: float, dt: float) -> float:
+        return self.pos.climb_rate_thrust(st.vel_ned_m_s[2], -climb_m_s, st.q_wxyz, dt)
+
+    def _sp_thrust_n(self, st: StateIn, sp: AttitudeSetpoint, dt: float) -> float:
+        if sp.thrust_norm is not None:
+            self.last_thrust_norm = sp.thrust_norm
+        thr = self.last_thrust_norm
+        if self.flavour == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST:
+            p = self.params
+            climb = (thr - 0.5) * 2.0 * (p["WPNAV_SPEED_UP"] if thr >= 0.5 else p["WPNAV_SPEED_DN"]) / 100.0
+            if self.landed and climb <= 0.0:
+                return 0.0
+            return self._climb_thrust(st, climb, dt)
+        return self.curve.to_newton(thr)
+
+    def _fly_attitude_sp(self, st: StateIn, dt: float) -> Actuation:
+        sp = self.attitude_sp
+        F = self._sp_thrust_n(st, sp, dt)
+        if sp.q_wxyz is None:  # rates + thrust (type_mask 128)
+            self.target_mask = sp.type_mask
+            return self._rates_thrust(st, sp.rate_frd_rad_s, F, dt)
+        # attitude + thrust; a used yaw rate is a feed-forward about world z (PX4 / ArduCopter)
+        yaw_ff = float(sp.rate_frd_rad_s[2]) if sp.use_rate[2] else 0.0
+        return self._attitude_thrust(st, sp.q_wxyz, yaw_ff, F, dt, sp.type_mask)
+
+    def _fly_position_mode(self, st: StateIn, dt: float, takeoff: bool = False) -> Actuation:
+        if self.hold_sp is None:
+            self._capture_hold(st)
+        takeoff = takeoff or self.mode == "TAKEOFF"
+        if self.landed and not takeoff:
+            return self._idle_armed()
+        sp = self.hold_sp.copy()
+        vel_ff = np.zeros(3)
+        if self.mode == "LAND":
+            sp[2] = math.nan
+            speed = self.params["MPC_LAND_SPEED"] if self.flavour == "px4" else self.params["LAND_SPEED"] / 100.0
+            vel_ff[2] = speed
+        if takeoff and abs(st.pos_ned_m[2] - sp[2]) < 0.2:
+            if self.mode == "TAKEOFF":
+                self._set_mode(st.t_s, "HOLD", "takeoff altitude reached", st)
+                self.hold_sp = sp
+        out = self.pos.update(st.pos_ned_m, st.vel_ned_m_s, sp, vel_ff, self.hold_yaw, dt)
+        if not out.valid:
+            return self._idle()
+        return self._attitude_thrust(st, out.q_sp_wxyz, 0.0, out.thrust_n, dt, 7)
+
+    def _idle_armed(self) -> Actuation:
+        """Armed on the ground in an autopilot mode: rotors at idle, nothing integrates."""
+        self.rate.reset()
+        self.pos.reset()
+        self.target_thrust_norm = 0.0
+        return self._idle()

@@ -1,0 +1,79 @@
+"""The bundled vehicle without its MAVLink face: the paper's plant flown by the emulated
+autopilot, stepped on a simulated clock (pure: no sockets, no wall clock).
+
+The physics runs at ``sim.physics_rate_hz`` (RK4, ``sim_bridge.dynamics.Plant``, the same
+model and the same scenario as ``offboard simulate``); the autopilot runs every
+``div`` physics steps (default 250 Hz, PX4's attitude loop rate) and its output is held in
+between, like a zero-order hold on a real flight controller's output.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from offboard.params import Config
+from sim_bridge.autopilot import Actuation, ActuatorSetpoint, Autopilot, Event, Flavour, StateIn
+from sim_bridge.closed_loop import make_plant
+from sim_bridge.dynamics import Truth
+
+
+class SimVehicle:
+    def __init__(self, cfg: Config, flavour: Flavour = "px4", sysid: int = 1, compid: int = 1,
+                 control_rate_hz: float = 250.0):
+        self.cfg = cfg
+        self.plant = make_plant(cfg)
+        self.ap = Autopilot(flavour, cfg.vehicle, cfg.gravity_m_s2, cfg.sim.motors, sysid, compid)
+        self.dt = 1.0 / cfg.sim.physics_rate_hz
+        self.div = max(1, int(round(cfg.sim.physics_rate_hz / control_rate_hz)))
+        self.k = 0
+        self.actuation = Actuation(0.0, np.zeros(3), None)
+        self.acc_ned_m_s2 = np.zeros(3)
+        self._applied_actuator: Optional[ActuatorSetpoint] = None
+        self.events: list[Event] = []
+
+    @property
+    def t(self) -> float:
+        """Simulated time since boot [s] (k * dt, free of float drift)."""
+        return self.k * self.dt
+
+    def truth(self) -> Truth:
+        return self.plant.truth()
+
+    def state_in(self) -> StateIn:
+        x = self.plant.x
+        return StateIn(self.t, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:10]), np.array(x[10:13]),
+                       self.plant.on_ground)
+
+    def step(self) -> None:
+        """One physics step; the autopilot first when its tick is due."""
+        if self.k % self.div == 0:
+            act = self.ap.update(self.state_in(), self.dt * self.div)
+            self.actuation = act
+            if act.rotor_cmd_rad_s is not None:
+                self.plant.set_input(act.rotor_cmd_rad_s)
+            else:
+                self.plant.set_input((act.thrust_n, *act.torque_frd_nm))
+            sp = self.ap.actuator_sp
+            if sp is not None and sp is not self._applied_actuator and self.ap.armed and self.ap.offboard_mode_active:
+                self._applied_actuator = sp
+                self.events.append(Event(self.t, "input", "actuator setpoint applied",
+                                         {"controls": [*map(float, sp.torque_norm), sp.thrust_norm],
+                                          "thrust_n": act.thrust_n, "torque_nm": [*map(float, act.torque_frd_nm)],
+                                          "k": self.k, "plant_t": self.plant.t, "x": list(self.plant.x)}))
+        v0 = self.plant.x[3:6]
+        self.plant.step(self.dt)
+        self.k += 1
+        v1 = self.plant.x[3:6]
+        self.acc_ned_m_s2 = np.array([(b - a) / self.dt for a, b in zip(v0, v1)])
+
+    def drain_events(self) -> list[Event]:
+        ev = self.events + self.ap.drain_events()
+        self.events = []
+        ev.sort(key=lambda e: e.t_s)
+        return ev
+
+    def finite(self) -> bool:
+        return all(math.isfinite(v) for v in self.plant.x)

@@ -1,0 +1,188 @@
+"""Shared fixtures: the bundled vehicle as a subprocess on a free loopback port, and a small
+pymavlink client with bounded waits (werkzeug-style server fixture: free port, start with
+``sys.executable``, wait for readiness with a deadline, always terminate)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import selectors
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere
+
+REPO = Path(__file__).resolve().parents[1]
+READY_TIMEOUT_S = 20.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class VehicleProc:
+    proc: subprocess.Popen
+    port: int  # the client listens here (the vehicle sends to it, udpout)
+    ready: dict
+    log_dir: Path
+    stderr_path: Path
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return self.proc.returncode
+
+    def jsonl(self) -> list[dict]:
+        path = self.log_dir / "vehicle.jsonl"
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.fixture
+def sim_vehicle(tmp_path) -> Callable[..., VehicleProc]:
+    """``start(*args, autopilot='px4', speed=1.0)`` -> a running vehicle; stopped at teardown
+    (and the exit status of a SIGTERM is checked to be 0)."""
+    started: list[VehicleProc] = []
+
+    def start(*args: str, autopilot: str = "px4", speed: float = 1.0) -> VehicleProc:
+        port = free_udp_port()
+        log_dir = tmp_path / f"vehicle{len(started)}"
+        err = tmp_path / f"vehicle{len(started)}.stderr"
+        cmd = [sys.executable, "-m", "sim_bridge", "--url", f"udpout:127.0.0.1:{port}", "--autopilot", autopilot,
+               "--speed", str(speed), "--log-dir", str(log_dir), "--set", "sim.initial.rpy_deg=[0,0,0]", *args]
+        with open(err, "wb") as ferr:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=ferr, cwd=REPO, text=True)
+        vp = VehicleProc(proc, port, {}, log_dir, err)
+        started.append(vp)
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        try:
+            while time.monotonic() < deadline:
+                if not sel.select(timeout=max(0.0, deadline - time.monotonic())):
+                    continue
+                line = proc.stdout.readline()
+                if not line:
+                    raise RuntimeError(f"vehicle exited ({proc.wait(5)}): {err.read_text()[-500:]}")
+                if line.startswith("READY "):
+                    vp.ready = json.loads(line[6:])
+                    return vp
+            raise RuntimeError("vehicle not READY in time")
+        finally:
+            sel.close()
+
+    yield start
+    codes = [vp.stop() for vp in started]
+    assert all(c == 0 for c in codes), f"vehicle exit codes {codes}"
+    for vp in started:
+        err = vp.stderr_path.read_text()
+        assert "Traceback" not in err, err[-2000:]
+
+
+@dataclass
+class MavClient:
+    """A pymavlink client on udpin:127.0.0.1:PORT with deadline-bounded waits."""
+
+    port: int
+    conn: object = None
+    target: tuple[int, int] = (1, 1)
+    seen: list = field(default_factory=list)
+    on_message: Optional[Callable] = None
+
+    def __post_init__(self) -> None:
+        from pymavlink import mavutil
+        self.mavutil = mavutil
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=255,
+                                               source_component=190)
+        self.mav = self.conn.mav
+        self.latest: dict[str, object] = {}
+        self.texts: list[str] = []
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def recv(self, timeout: float = 0.05):
+        m = self.conn.recv_match(blocking=True, timeout=timeout)
+        if m is not None and m.get_type() != "BAD_DATA":
+            self.latest[m.get_type()] = m
+            if m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+            if self.on_message is not None:
+                self.on_message(m)
+            return m
+        return None
+
+    def wait(self, mtype: str, cond: Callable = lambda m: True, timeout: float = 5.0, idle: Optional[Callable] = None):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.recv(0.02)
+            if idle is not None:
+                idle()
+            if m is not None and m.get_type() == mtype and cond(m):
+                return m
+        raise TimeoutError(f"no {mtype} matching within {timeout} s")
+
+    def wait_text(self, part: str, timeout: float = 5.0, idle: Optional[Callable] = None) -> str:
+        """A STATUSTEXT containing ``part``, seen before or within the timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for t in self.texts:
+                if part in t:
+                    return t
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no STATUSTEXT with {part!r} within {timeout} s (saw {self.texts})")
+            self.recv(0.02)
+            if idle is not None:
+                idle()
+
+    def discover(self, timeout: float = 10.0):
+        hb = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout)
+        self.target = (hb.get_srcSystem(), hb.get_srcComponent())
+        return hb
+
+    def command(self, cmd: int, *params: float, timeout: float = 3.0, idle: Optional[Callable] = None) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(self.target[0], self.target[1], cmd, 0, *p)
+        ack = self.wait("COMMAND_ACK", lambda m: m.command == cmd and m.target_system == 255 and m.target_component == 190,
+                        timeout, idle)
+        return ack.result
+
+    def set_interval(self, name: str, rate_hz: float) -> int:
+        mid = getattr(self.mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
+        us = -1 if rate_hz < 0 else (0 if rate_hz == 0 else 1e6 / rate_hz)
+        return self.command(self.mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, us)
+
+
+@pytest.fixture
+def mav_client():
+    clients: list[MavClient] = []
+
+    def make(port: int) -> MavClient:
+        c = MavClient(port)
+        clients.append(c)
+        return c
+
+    yield make
+    for c in clients:
+        c.close()
+
+
+def finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
