@@ -167,5 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m offboard.cli`: use the importable module's classes
+    from offboard.cli import main as _main
+
+    sys.exit(_main())

@@ -254,29 +254,9 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             link.send(link.codec.command_long(target[0], target[1], act.command[0], act.command[1]))
         # log the cycle
         o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
-        ref = act.reference
-        fly0 = mission.fly_epoch_vehicle_s
-        rec.add(
-            wall=t_cycle - t_start, tick=k, phase=PHASE_CODE[act.phase], new_state=bool(new_state),
-            t_vehicle=np.nan if state is None else state.t_s,
-            t=(state.t_s - fly0) if (state is not None and fly0 is not None)
-            else (np.nan if act.traj_t_s is None else act.traj_t_s),
-            dt=dt, pos=_NAN3 if state is None else state.pos_ned_m, vel=_NAN3 if state is None else state.vel_ned_m_s,
-            q=_NAN4 if state is None else state.q_wxyz, rate=_NAN3 if state is None else state.rate_frd_rad_s,
-            ref_pos=_NAN3 if ref is None else ref.pos_ned_m, ref_vel=_NAN3 if ref is None else ref.vel_ned_m_s,
-            q_d=_NAN4 if o is None else o.q_d_wxyz, e_pos=_NAN3 if o is None else o.e_pos_ned_m,
-            e_vel=_NAN3 if o is None else o.e_vel_ned_m_s, e_att=_NAN3 if o is None else o.e_att,
-            s=_NAN3 if o is None else o.s, K_hat=_NAN3 if o is None else o.K_hat,
-            n_hat=_NAN3 if o is None else o.n_hat, d_hat=_NAN3 if o is None else o.d_hat,
-            thrust_n=np.nan if o is None else o.thrust_n, torque=_NAN3 if o is None else o.torque_frd_nm,
-            saturated=bool(o is not None and (o.limits.thrust_clamped or o.limits.tilt_clamped
-                                              or o.limits.torque_clamped)),
-            cmd_rate=_NAN3 if cmd is None else cmd.rate_frd_rad_s, cmd_q=_NAN4 if cmd is None else cmd.q_d_wxyz,
-            cmd_torque=_NAN3 if cmd is None else cmd.torque_norm,
-            cmd_thrust=np.nan if cmd is None else cmd.thrust_norm,
-            work_ms=(clock() - t_cycle) * 1e3,
-            latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3,
-        )
+        record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
+                     fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd, work_ms=(clock() - t_cycle) * 1e3,
+                     latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3)
         stats.work(clock() - t_cycle)
         if act.finished:
             result_code, reason = act.exit_code, act.reason
@@ -287,6 +267,32 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     return FlightResult(result_code, reason, figures, stats.as_dict(), mode_changes,
                         [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
                         cols, flavour, clock() - t_start)
+
+
+def record_cycle(rec: _Record, *, wall, tick, act, state, new_state, fly0, dt, out, cmd, work_ms,
+                 latency_ms) -> None:
+    """One row of flight.csv (shared by the pymavlink and the MAVSDK runners)."""
+    o, ref = out, act.reference
+    rec.add(
+        wall=wall, tick=tick, phase=PHASE_CODE[act.phase], new_state=bool(new_state),
+        t_vehicle=np.nan if state is None else state.t_s,
+        t=(state.t_s - fly0) if (state is not None and fly0 is not None)
+        else (np.nan if act.traj_t_s is None else act.traj_t_s),
+        dt=dt, pos=_NAN3 if state is None else state.pos_ned_m, vel=_NAN3 if state is None else state.vel_ned_m_s,
+        q=_NAN4 if state is None else state.q_wxyz, rate=_NAN3 if state is None else state.rate_frd_rad_s,
+        ref_pos=_NAN3 if ref is None else ref.pos_ned_m, ref_vel=_NAN3 if ref is None else ref.vel_ned_m_s,
+        q_d=_NAN4 if o is None else o.q_d_wxyz, e_pos=_NAN3 if o is None else o.e_pos_ned_m,
+        e_vel=_NAN3 if o is None else o.e_vel_ned_m_s, e_att=_NAN3 if o is None else o.e_att,
+        s=_NAN3 if o is None else o.s, K_hat=_NAN3 if o is None else o.K_hat,
+        n_hat=_NAN3 if o is None else o.n_hat, d_hat=_NAN3 if o is None else o.d_hat,
+        thrust_n=np.nan if o is None else o.thrust_n, torque=_NAN3 if o is None else o.torque_frd_nm,
+        saturated=bool(o is not None and (o.limits.thrust_clamped or o.limits.tilt_clamped
+                                          or o.limits.torque_clamped)),
+        cmd_rate=_NAN3 if cmd is None else cmd.rate_frd_rad_s, cmd_q=_NAN4 if cmd is None else cmd.q_d_wxyz,
+        cmd_torque=_NAN3 if cmd is None else cmd.torque_norm,
+        cmd_thrust=np.nan if cmd is None else cmd.thrust_norm,
+        work_ms=work_ms, latency_ms=latency_ms,
+    )
 
 
 def _nan_command() -> Command:
@@ -301,13 +307,20 @@ def _figures(cols: dict, cfg) -> dict:
     sel = (cols["phase"] == PHASE_CODE[Phase.FLY]) & cols["new_state"].astype(bool)
     sel &= np.isfinite(cols["e_pos"]).all(axis=1)
     K0 = float(min(cfg.attitude.K_hat0))
+    # A flight shorter than twice the preset's settle time is judged on its second half
+    # (the mission takes off to the trajectory's start, so there is no initial offset).
+    t_fly = cols["t"][sel]
+    span = float(t_fly[-1] - t_fly[0]) if len(t_fly) > 1 else 0.0
+    settle = min(cfg.sim.settle_time_s, 0.5 * span)
+    att_settle = min(cfg.sim.att_settle_time_s, 0.5 * span)
     f = flight_figures(cols["t"][sel], cols["e_pos"][sel], cols["e_att"][sel], cols["s"][sel],
                        cols["torque"][sel], cols["K_hat"][sel] if sel.any() else np.zeros((1, 3)),
                        cols["n_hat"][sel] if sel.any() else np.zeros((1, 3)), cols["saturated"][sel],
-                       cols["pos"][sel], cfg.sim.settle_time_s, cfg.sim.att_settle_time_s,
+                       cols["pos"][sel], t_fly[0] + settle if span else settle,
+                       t_fly[0] + att_settle if span else att_settle,
                        cfg.acceptance.reach_threshold, cfg.attitude.mu1, K0, 0,
                        bool(sel.any() and not np.isfinite(cols["cmd_thrust"][sel]).all()))
-    return f.as_dict()
+    return {**f.as_dict(), "settle_time_s": settle, "att_settle_time_s": att_settle}
 
 
 def accepted(figures: dict, cfg) -> bool:
