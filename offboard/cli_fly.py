@@ -66,9 +66,12 @@ def _log(quiet: bool):
 
 
 def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
-                title: str, extra: Optional[dict] = None, quiet: bool = False) -> int:
+                title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink") -> int:
     from offboard import link as L
     from offboard.flight import FlightSetupError, accepted, fly, write_outputs
+
+    if backend == "mavsdk":
+        from offboard.mavsdk_backend import fly  # noqa: F811 - the same signature over MAVSDK
 
     if duration is not None and not duration > 0:
         raise _usage(f"--duration: must be > 0, got {duration}")
@@ -90,6 +93,7 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     fig["flavour"] = res.flavour
     fig["output"] = fcfg.base.controller.output
     fig["exit_reason"] = res.reason
+    fig["backend"] = backend
     fig["accepted"] = accepted(res.figures, fcfg.base)
     if extra:
         fig.update(extra)
@@ -125,7 +129,8 @@ def _print(fig: dict) -> None:
 
 def cmd_fly(args) -> int:
     fcfg = _load(args.config, args.overrides)
-    return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})")
+    return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
+                       backend=args.backend)
 
 
 # --- demo ------------------------------------------------------------------------------------
@@ -194,12 +199,17 @@ def stop_vehicle(proc: subprocess.Popen) -> None:
             f.close()
 
 
+BACKENDS = ("pymavlink", "mavsdk")
 DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
 
 
 def cmd_demo(args) -> int:
     from offboard.cli import _resolve_config
 
+    if args.backend == "mavsdk" and args.autopilot != "px4":
+        raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
+    if args.backend == "mavsdk" and args.output == "torque":
+        raise _usage("--backend mavsdk: --output torque is not offered (use rates or attitude)")
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={DEMO_RATE_HZ[args.output]:g}"]
     overrides += args.overrides
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
@@ -217,7 +227,7 @@ def cmd_demo(args) -> int:
     try:
         return _run_flight(fcfg, f"udpin://127.0.0.1:{port}", args.duration, str(out), args.json,
                            f"(demo, {args.autopilot}, {args.output})",
-                           extra={"vehicle": info, "autopilot": args.autopilot})
+                           extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend)
     finally:
         stop_vehicle(proc)
 
@@ -232,6 +242,7 @@ def add_subcommands(sub) -> None:
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default=None, help="folder for flight.csv, summary.json and plots")
     f.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
+    f.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     f.set_defaults(func=cmd_fly)
 
     d = sub.add_parser("demo", help="start the bundled vehicle and fly the paper's trajectory over UDP")
@@ -240,5 +251,6 @@ def add_subcommands(sub) -> None:
     d.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
     d.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
+    d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.set_defaults(func=cmd_demo)

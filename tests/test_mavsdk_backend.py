@@ -1,0 +1,117 @@
+"""``--backend mavsdk`` (offboard.mavsdk_backend) over real UDP on 127.0.0.1: the demo
+flies the bundled vehicle through the whole mission and meets the config's bounds; a
+missing vehicle and an unsupported combination give one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from offboard.cli_fly import free_udp_port
+
+try:
+    import mavsdk.asyncio  # noqa: F401
+    _IMPORT_ERROR = None
+except Exception as exc:  # noqa: BLE001 - any failure of the binary package
+    _IMPORT_ERROR = exc
+
+pytestmark = pytest.mark.skipif(_IMPORT_ERROR is not None, reason=f"mavsdk cannot be imported: {_IMPORT_ERROR}")
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = str(REPO / "config" / "default.yaml")
+
+
+def _run(args, timeout):
+    p = subprocess.Popen([sys.executable, "-m", "offboard", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=REPO, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)  # its own group: the demo's vehicle goes with it
+            p.communicate()
+    return p.returncode, out, err
+
+
+@pytest.mark.network
+def test_demo_backend_mavsdk_flies(tmp_path):
+    from offboard.flight_params import load_flight_config
+
+    rc, out, err = _run(["demo", "--backend", "mavsdk", "--duration", "10", "--json", "--out", str(tmp_path / "d")],
+                        timeout=90)
+    assert rc == 0, err[-3000:]
+    fig = json.loads(out)
+    acc = load_flight_config(Path(CONFIG), []).base.acceptance
+    assert fig["backend"] == "mavsdk" and fig["accepted"] and fig["exit_reason"] == "landed"
+    assert math.isfinite(fig["pos_rmse_settled_m"]) and fig["pos_rmse_settled_m"] < acc.pos_rmse_settled_m_max
+    assert [m["mode"] for m in fig["mode_changes"]] == ["HOLD", "OFFBOARD", "LAND"]
+    assert [p["phase"] for p in fig["phases"]][-4:] == ["FLY", "LAND", "DISARM", "DONE"]
+    lp = fig["loop"]
+    assert lp["backend"] == "mavsdk" and lp["state_time"] == "ATTITUDE_QUATERNION timestamp_us"
+    assert lp["rate_hz"] == 100.0 and lp["missed_deadlines"] <= 2 and lp["stale_cycles"] == 0
+    assert lp["rx_rates_hz"]["ATTITUDE_QUATERNION"] > 50 and lp["rx_rates_hz"]["POSITION_VELOCITY_NED"] > 50
+    assert (tmp_path / "d" / "flight.csv").stat().st_size > 10000
+    # MAVSDK's own INFO/DEBUG lines are kept off stderr
+    assert "mavsdk_impl.cpp" not in err
+    # the vehicle saw only well-formed setpoints
+    end = [json.loads(x) for x in (tmp_path / "d" / "vehicle.jsonl").read_text().splitlines() if '"end"' in x][-1]
+    assert not any(end["counters"].values()), end["counters"]
+
+
+@pytest.mark.network
+def test_fly_backend_mavsdk_missing_vehicle_one_line_exit_2():
+    port = free_udp_port()
+    rc, out, err = _run(["fly", "--backend", "mavsdk", "--url", f"udpin://127.0.0.1:{port}", "--config", CONFIG,
+                         "--set", "link.heartbeat_timeout_s=1"], timeout=20)
+    lines = err.strip().splitlines()
+    assert rc == 2 and out == "" and len(lines) == 1, err
+    assert lines[0].startswith("offboard: error: no autopilot HEARTBEAT")
+
+
+def test_demo_backend_mavsdk_refuses_ardupilot_and_torque():
+    for extra in (["--autopilot", "ardupilot"], ["--output", "torque"]):
+        rc, out, err = _run(["demo", "--backend", "mavsdk", *extra], timeout=20)
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1 and "--backend mavsdk" in lines[0], err
+
+
+@pytest.mark.network
+def test_sigint_mid_flight_backend_mavsdk_leaves_the_vehicle_landing(tmp_path):
+    import select
+    import time
+
+    from offboard.cli_fly import start_vehicle, stop_vehicle, vehicle_command
+    from test_fly import SHORT, _listen_mode
+
+    port = free_udp_port()
+    proc, _ = start_vehicle(vehicle_command(port, "px4", CONFIG, tmp_path))
+    p = None
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "offboard", "fly", "--backend", "mavsdk", "--url",
+                              f"udpin://127.0.0.1:{port}", "--config", CONFIG, *SHORT, "--duration", "60", "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        deadline = time.monotonic() + 30.0
+        lines = []
+        while time.monotonic() < deadline and not any("phase FLY" in x for x in lines):
+            if select.select([p.stderr], [], [], 0.2)[0]:
+                lines.append(p.stderr.readline())
+        assert any("phase FLY" in x for x in lines), "".join(lines)
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20.0)
+        assert p.returncode == 130, err
+        assert "failsafe: interrupted (SIGINT); vehicle in LAND" in err
+        assert json.loads(out)["mode_changes"][-1]["mode"] == "LAND"
+        assert _listen_mode(port) == "LAND"
+    finally:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.communicate()
+        stop_vehicle(proc)
