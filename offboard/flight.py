@@ -20,7 +20,8 @@ import numpy as np
 from offboard import link as L
 from offboard.control.cascade import Cascade
 from offboard.flight_params import FlightConfig
-from offboard.loop import Command, LoopStats, SafetyError, SafetyGuard, Scheduler, StaleWatch, VehicleClock
+from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, Scheduler, StaleWatch,
+                           VehicleClock)
 from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
@@ -177,90 +178,93 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     last_hb = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
-    while True:
-        k = sched.wait()
-        t_cycle = clock()
-        stats.cycle(k, t_cycle)
-        feed(link.poll(), t_cycle)
-        if t_cycle - last_hb >= 1.0:
-            link.send_heartbeat()
-            last_hb = t_cycle
-        hb = agg.heartbeat
-        if hb is not None and hb.mode != last_mode:
-            last_mode = hb.mode
-            mode_changes.append({"t": round(t_cycle - t_start, 3), "mode": hb.mode})
-            log(f"mode {hb.mode}")
-        state = agg.state()
-        stale.observe(None if state is None else state.t_s, t_cycle)
-        fresh = state is not None and not stale.stale(t_cycle)
-        if state is not None and stale.stale(t_cycle):
-            stats.stale_cycles += 1
-        phase_now = mission.phase
-        error = None
-        if state is not None and fresh:
-            try:
-                guard.check_state(state, in_flight=phase_now in TRACK_PHASES)
-            except SafetyError as exc:
-                error = str(exc)
-        obs = Observation(
-            now_s=t_cycle, state=state, fresh=fresh, armed=agg.armed, mode=agg.mode,
-            landed_state=None if agg.landed is None else agg.landed.landed_state,
-            acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
-            interrupt=interrupt(), error=error)
-        act = mission.step(obs)
-        if act.phase != prev_phase:
-            log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
-            prev_phase = act.phase
-        new_state = state is not None and state.t_s != last_state_t
-        cmd = None
-        out = None
-        dt = 0.0
-        if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
-            if new_state:
-                dt = vclock.step(state.t_s)
-                last_state_t = state.t_s
-                out = cascade.update(state, act.reference, dt)
-                last_out = out
-                raw = command_of(out, authority) if out.valid else _nan_command()
-            else:
-                raw = last_cmd if last_cmd is not None else None
-            if raw is not None:
+    quiet_gc = QuietGC(min(0.004, 0.3 * sched.period_s))  # no full-collection pauses on deadlines
+    with quiet_gc:
+        while True:
+            k = sched.wait()
+            t_cycle = clock()
+            stats.cycle(k, t_cycle)
+            feed(link.poll(), t_cycle)
+            if t_cycle - last_hb >= 1.0:
+                link.send_heartbeat()
+                last_hb = t_cycle
+            hb = agg.heartbeat
+            if hb is not None and hb.mode != last_mode:
+                last_mode = hb.mode
+                mode_changes.append({"t": round(t_cycle - t_start, 3), "mode": hb.mode})
+                log(f"mode {hb.mode}")
+            state = agg.state()
+            stale.observe(None if state is None else state.t_s, t_cycle)
+            fresh = state is not None and not stale.stale(t_cycle)
+            if state is not None and stale.stale(t_cycle):
+                stats.stale_cycles += 1
+            phase_now = mission.phase
+            error = None
+            if state is not None and fresh:
                 try:
-                    cmd = guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
+                    guard.check_state(state, in_flight=phase_now in TRACK_PHASES)
                 except SafetyError as exc:
-                    # the mission sees it next cycle as an error -> FAILSAFE
-                    mission_error = str(exc)
-                    cmd = None
-                    act = mission.step(replace(obs, error=mission_error))
-        elif act.setpoint == Setpoint.IDLE and fresh:
-            if new_state:
-                vclock.step(state.t_s)
-                last_state_t = state.t_s
-            cmd = idle_command(mp.ground_idle_thrust)
-        t_tx = None
-        if cmd is not None:
-            try:
-                link.send(encoder(link.codec, target, link.time_boot_ms(), cmd, flavour, guid_thrust))
-            except L.ThrustSemanticsError as exc:
-                act = mission.step(replace(obs, error=str(exc)))
-            else:
-                t_tx = clock()
-                rx = None
-                if new_state and agg.attitude is not None and agg.position is not None:
-                    rx = max(agg.attitude.rx_s, agg.position.rx_s)
-                stats.command_sent(rx, t_tx)
-                last_cmd = cmd
-        if act.command is not None:
-            link.send(link.codec.command_long(target[0], target[1], act.command[0], act.command[1]))
-        # log the cycle
-        o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
-        record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
-                     fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd, work_ms=(clock() - t_cycle) * 1e3,
-                     latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3)
-        stats.work(clock() - t_cycle)
-        if act.finished:
-            result_code, reason = act.exit_code, act.reason
-            break
+                    error = str(exc)
+            obs = Observation(
+                now_s=t_cycle, state=state, fresh=fresh, armed=agg.armed, mode=agg.mode,
+                landed_state=None if agg.landed is None else agg.landed.landed_state,
+                acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
+                interrupt=interrupt(), error=error)
+            act = mission.step(obs)
+            if act.phase != prev_phase:
+                log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
+                prev_phase = act.phase
+            new_state = state is not None and state.t_s != last_state_t
+            cmd = None
+            out = None
+            dt = 0.0
+            if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
+                if new_state:
+                    dt = vclock.step(state.t_s)
+                    last_state_t = state.t_s
+                    out = cascade.update(state, act.reference, dt)
+                    last_out = out
+                    raw = command_of(out, authority) if out.valid else _nan_command()
+                else:
+                    raw = last_cmd if last_cmd is not None else None
+                if raw is not None:
+                    try:
+                        cmd = guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
+                    except SafetyError as exc:
+                        # the mission sees it next cycle as an error -> FAILSAFE
+                        mission_error = str(exc)
+                        cmd = None
+                        act = mission.step(replace(obs, error=mission_error))
+            elif act.setpoint == Setpoint.IDLE and fresh:
+                if new_state:
+                    vclock.step(state.t_s)
+                    last_state_t = state.t_s
+                cmd = idle_command(mp.ground_idle_thrust)
+            t_tx = None
+            if cmd is not None:
+                try:
+                    link.send(encoder(link.codec, target, link.time_boot_ms(), cmd, flavour, guid_thrust))
+                except L.ThrustSemanticsError as exc:
+                    act = mission.step(replace(obs, error=str(exc)))
+                else:
+                    t_tx = clock()
+                    rx = None
+                    if new_state and agg.attitude is not None and agg.position is not None:
+                        rx = max(agg.attitude.rx_s, agg.position.rx_s)
+                    stats.command_sent(rx, t_tx)
+                    last_cmd = cmd
+            if act.command is not None:
+                link.send(link.codec.command_long(target[0], target[1], act.command[0], act.command[1]))
+            # log the cycle
+            o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
+            record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
+                         fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd, work_ms=(clock() - t_cycle) * 1e3,
+                         latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3)
+            stats.work(clock() - t_cycle)
+            quiet_gc.idle(sched.deadline() - clock())
+            if act.finished:
+                result_code, reason = act.exit_code, act.reason
+                break
     stats.missed = sched.missed
     cols = {k: np.asarray(v) for k, v in rec.columns.items()}
     figures = _figures(cols, cfg)

@@ -31,6 +31,9 @@ from pathlib import Path
 from typing import Optional
 
 from offboard.config import ConfigError, load_config
+from offboard.loop import QuietGC
+
+WAKE_S = 0.004  # longest the physics waits between catch-up bursts [s of wall time]
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard link (design/MAVLINK.md)
 TRUTH_LOG_RATE_HZ = 50.0
@@ -155,6 +158,12 @@ def main(argv: Optional[list[str]] = None) -> int:
 
 
 def _run(vehicle, face, speed: float, duration: Optional[float], log, stop) -> int:
+    """Physics on absolute deadlines; the garbage collector runs only in the slack (QuietGC)."""
+    with QuietGC(min_slack_s=0.0003) as quiet_gc:  # 1 kHz steps: collect in short gaps
+        return _run_steps(vehicle, face, speed, duration, log, stop, quiet_gc)
+
+
+def _run_steps(vehicle, face, speed: float, duration: Optional[float], log, stop, quiet_gc) -> int:
     dt = vehicle.dt
     log_every = max(1, int(round(1.0 / (TRUTH_LOG_RATE_HZ * dt))))
     wall0 = time.monotonic()
@@ -184,7 +193,12 @@ def _run(vehicle, face, speed: float, duration: Optional[float], log, stop) -> i
             log({"type": "event", "t": vehicle.t, "kind": "overrun", "text": f"{lag:.3f} s behind; re-anchored",
                  "data": {"lag_s": lag}})
             wall0, sim0 = now, vehicle.t
-        timeout = wall0 + (vehicle.t + dt - sim0) / speed - now
+        # Wake at most every WAKE_S of wall time (incoming packets wake us at once): a
+        # thousand short sleeps a second stall the other processes on this kind of sandbox
+        # by tens of milliseconds; the physics catches up in the burst, on its own clock.
+        timeout = max(wall0 + (vehicle.t + dt - sim0) / speed - now, WAKE_S)
+        quiet_gc.idle(timeout)
+        timeout = max(wall0 + (vehicle.t + dt - sim0) / speed - time.monotonic(), WAKE_S - (time.monotonic() - now))
         if timeout > 0.0:
             try:
                 select.select([face.fileno()], [], [], timeout)

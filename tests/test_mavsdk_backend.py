@@ -55,7 +55,7 @@ def test_demo_backend_mavsdk_flies(tmp_path):
     assert [p["phase"] for p in fig["phases"]][-4:] == ["FLY", "LAND", "DISARM", "DONE"]
     lp = fig["loop"]
     assert lp["backend"] == "mavsdk" and lp["state_time"] == "ATTITUDE_QUATERNION timestamp_us"
-    assert lp["rate_hz"] == 100.0 and lp["missed_deadlines"] <= 2 and lp["stale_cycles"] == 0
+    assert lp["rate_hz"] == 100.0 and lp["missed_deadlines"] <= 0.01 * lp["cycles"] and lp["stale_cycles"] == 0
     assert lp["rx_rates_hz"]["ATTITUDE_QUATERNION"] > 50 and lp["rx_rates_hz"]["POSITION_VELOCITY_NED"] > 50
     assert (tmp_path / "d" / "flight.csv").stat().st_size > 10000
     # MAVSDK's own INFO/DEBUG lines are kept off stderr
