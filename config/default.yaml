@@ -22,6 +22,8 @@ position:
 
 attitude:
   delta: smooth                    # D6
+  eps: 0.1                         # wider C1 blend: bounds the manifold's slope at e = 0, so the
+                                   #   `rates` output stays inside an autopilot's rate-loop bandwidth
   switch: tanh                     # D7
   phi: 0.1
   gamma1: 2.0                      # lower than Table 3: the manifold must be reachable
