@@ -36,6 +36,8 @@ attitude:
   rate_ff: filter                  # D12
 
 sim:
+  initial:                         # level on the ground at the origin, 5.7 m from the reference's
+    rpy_deg: [0.0, 0.0, 0.0]       #   start (the paper preset adds a 30 degree roll in the air)
   motors: true                     # rotor speeds, lag and limits
   ground: true
   settle_time_s: 20
