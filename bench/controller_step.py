@@ -2,9 +2,11 @@
 
     python bench/controller_step.py [--calls 5000] [--repeats 7]
 
-Prints the median per-call time of each controller on the same input sequence, and the
-ratio against the paper's cascade measured in the same run. Baselines are added here as
-they land (issue 5).
+Prints the median per-call time of each controller on the same input sequence (default
+preset, the paper's vehicle), and the ratio against the paper's cascade measured in the same
+run: ABC+AFTSMC (filter and flat D12 feed-forward) and the issue-5 baselines (Euler FTSMC,
+PX4-style cascade, Lee geometric SE(3)). Batches are interleaved (one batch of every
+controller, then the next round), so that machine load affects all of them alike.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import numpy as np
 
 from offboard.config import load_config
 from offboard.control.cascade import Cascade
+from offboard.control.euler_ftsmc import EulerFTSMC
+from offboard.control.geometric import GeometricSE3
+from offboard.control.px4_cascade import PX4Cascade
 from offboard.trajectory import make_trajectory
 from offboard.types import VehicleState
 
@@ -36,15 +41,12 @@ def inputs(cfg, n: int, seed: int = 1):
     return out
 
 
-def time_controller(ctrl, data, repeats: int) -> float:
-    per_call = []
-    for _ in range(repeats):
-        ctrl.reset()
-        t0 = time.perf_counter()
-        for st, ref in data:
-            ctrl.update(st, ref, 0.01)
-        per_call.append((time.perf_counter() - t0) / len(data))
-    return statistics.median(per_call) * 1e6
+def time_batch(ctrl, data) -> float:
+    ctrl.reset()
+    t0 = time.perf_counter()
+    for st, ref in data:
+        ctrl.update(st, ref, 0.01)
+    return (time.perf_counter() - t0) / len(data)
 
 
 def main() -> None:
@@ -55,13 +57,22 @@ def main() -> None:
     cfg = load_config(ROOT / "config" / "default.yaml")
     data = inputs(cfg, args.calls)
     rows = [("abc_aftsmc (filter D12)", Cascade(cfg)),
-            ("abc_aftsmc (flat D12)", Cascade(load_config(ROOT / "config" / "default.yaml", ["attitude.rate_ff=flat"])))]
-    base = None
-    print(f"controller step, median of {args.repeats} x {args.calls} calls")
-    for name, ctrl in rows:
-        us = time_controller(ctrl, data, args.repeats)
-        base = base or us
-        print(f"  {name:<28} {us:8.1f} us/call   x{us / base:.2f}")
+            ("abc_aftsmc (flat D12)", Cascade(load_config(ROOT / "config" / "default.yaml", ["attitude.rate_ff=flat"]))),
+            ("euler_ftsmc", EulerFTSMC(cfg)),
+            ("px4_cascade", PX4Cascade(cfg)),
+            ("geometric (Lee, filter)", GeometricSE3(cfg))]
+    times = {name: [] for name, _ in rows}
+    for _ in range(args.repeats):
+        for name, ctrl in rows:
+            times[name].append(time_batch(ctrl, data))
+    med = {name: statistics.median(v) * 1e6 for name, v in times.items()}
+    base = med[rows[0][0]]
+    print(f"controller step, median of {args.repeats} x {args.calls} calls (interleaved)")
+    for name, _ in rows:
+        print(f"  {name:<28} {med[name]:8.1f} us/call   x{med[name] / base:.2f} of abc_aftsmc")
+    geo = med["geometric (Lee, filter)"]
+    print(f"  abc_aftsmc < 50 us: {base < 50.0}; abc_aftsmc faster than geometric: {base < geo} "
+          f"(geometric / abc_aftsmc = {geo / base:.2f})")
 
 
 if __name__ == "__main__":

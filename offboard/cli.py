@@ -132,6 +132,55 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_compare(args) -> int:
+    from offboard import compare as cmp
+
+    sset = cmp.load_scenarios(_resolve_config(args.scenarios))
+    ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = [c for c in ctrls if c not in cmp.CONTROLLERS]
+    if bad or not ctrls:
+        raise UsageError(f"--controllers: unknown {', '.join(bad) or '(empty)'} (known: {', '.join(cmp.CONTROLLERS)})")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration: must be > 0, got {args.duration}")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
+    only = [s.strip() for s in args.only.split(",")] if args.only else None
+    names = [s.name for s in sset.scenarios]
+    if only and any(s not in names for s in only):
+        raise UsageError(f"--only: unknown scenario {', '.join(s for s in only if s not in names)} "
+                         f"(in {sset.path}: {', '.join(names)})")
+    bar = None if args.no_progress else cmp.progress_bar()
+    if args.monte_carlo is not None:
+        if args.monte_carlo < 1:
+            raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
+        scen = only[0] if only else "paper"
+        if scen not in names:
+            raise UsageError(f"--monte-carlo: scenario {scen} not in {sset.path} (use --only NAME)")
+        mc = cmp.monte_carlo(sset, args.monte_carlo, ctrls, scen, args.duration or 30.0, args.seed, args.jobs, bar)
+        if args.out:
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "monte_carlo.json").write_text(json.dumps(mc, indent=1) + "\n")
+            (out / "monte_carlo.md").write_text(cmp.monte_carlo_table(mc) + "\n")
+        print(json.dumps({k: v for k, v in mc.items() if k != "rows"}) if args.json else cmp.monte_carlo_table(mc))
+        return EXIT_OK
+    t0 = time.perf_counter()
+    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only)
+    result["wall_s"] = time.perf_counter() - t0
+    table = cmp.markdown_table(result)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compare.md").write_text(table + "\n")
+        (out / "compare.json").write_text(json.dumps(cmp.strip_traces(result), indent=1) + "\n")
+        try:
+            result["plots"] = [str(p) for p in cmp.write_plots(result, out)]
+        except RuntimeError as exc:  # matplotlib missing: say so, keep the tables
+            print(f"offboard: warning: {exc}", file=sys.stderr)
+    print(json.dumps(cmp.strip_traces(result)) if args.json else table)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="offboard", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
@@ -149,9 +198,34 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("log")
     pl.add_argument("--out", default=None, help="folder for the PNGs (default: beside the log)")
     pl.set_defaults(func=cmd_plot)
+    c = sub.add_parser("compare", help="every controller on every scenario (in-process, same seed): table and plots")
+    c.add_argument("--scenarios", default="config/scenarios.yaml", help="scenario file (default: %(default)s)")
+    c.add_argument("--controllers", default="abc_aftsmc,euler_ftsmc,px4_cascade,geometric",
+                   help="comma-separated (default: %(default)s)")
+    c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
+    c.add_argument("--duration", type=float, default=None, help="seconds, for every scenario (default: the file's)")
+    c.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    c.add_argument("--out", default=None, help="folder for compare.md, compare.json and compare_<scenario>.png")
+    c.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                   help="N random draws of initial state and plant parameters around one scenario "
+                        "(--only NAME, default paper; --duration default 30 s)")
+    c.add_argument("--seed", type=int, default=0, help="Monte Carlo generator seed (default: %(default)s)")
+    c.add_argument("--jobs", type=int, default=None, help="worker processes (default: min(2, CPUs))")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    c.set_defaults(func=cmd_compare)
+
     from offboard.cli_fly import add_subcommands  # fly, demo
 
     add_subcommands(sub)
+    from offboard.relay import add_subcommand as add_relay  # relay: a lossy UDP link
+
+    add_relay(sub)
+    from offboard.faults import add_subcommand as add_faults  # faults: the scenarios, --table
+
+    add_faults(sub)
+    from offboard.fleet import add_subcommands as add_fleet_subcommands  # fleet, watch (Zenoh)
+
+    add_fleet_subcommands(sub)
     return p
 
 

@@ -71,6 +71,8 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     from offboard.flight import FlightSetupError, accepted, fly, write_outputs
 
     if backend == "mavsdk":
+        if fcfg.link.key_file:
+            raise _usage("link.key_file: MAVLink 2 signing is implemented for --backend pymavlink only")
         from offboard.mavsdk_backend import fly  # noqa: F811 - the same signature over MAVSDK
 
     if duration is not None and not duration > 0:
@@ -127,8 +129,38 @@ def _print(fig: dict) -> None:
     print(f"  {'result':<32} {fig['exit_reason']}")
 
 
+def zenoh_overrides(endpoint: Optional[str]) -> list[str]:
+    """``--zenoh ENDPOINT``: the bus on, as a client of that endpoint (offboard.bus)."""
+    if not endpoint:
+        return []
+    return ["bus.enabled=true", f"bus.endpoints.connect={json.dumps([endpoint])}"]
+
+
+def _check_bus(fcfg, backend: str) -> None:
+    if fcfg.bus.enabled and backend != "pymavlink":
+        raise _usage("bus.enabled: the Zenoh bus runs with --backend pymavlink only")
+
+
+def key_overrides(args) -> list[str]:
+    """``--key-file PATH``: checked now (missing, too open, not 32 bytes: one line, exit 2),
+    passed on as ``link.key_file`` (the key itself never goes on a command line)."""
+    path = getattr(args, "key_file", None)
+    if not path:
+        return []
+    from offboard.signing import SigningError, load_key
+
+    if getattr(args, "backend", "pymavlink") != "pymavlink":
+        raise _usage("--key-file: MAVLink 2 signing is implemented for --backend pymavlink only")
+    try:
+        load_key(path)
+    except SigningError as exc:
+        raise _usage(str(exc)) from None
+    return [f"link.key_file={json.dumps(str(path))}"]
+
+
 def cmd_fly(args) -> int:
-    fcfg = _load(args.config, args.overrides)
+    fcfg = _load(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args))
+    _check_bus(fcfg, args.backend)
     return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
                        backend=args.backend)
 
@@ -211,14 +243,17 @@ def cmd_demo(args) -> int:
     if args.backend == "mavsdk" and args.output == "torque":
         raise _usage("--backend mavsdk: --output torque is not offered (use rates or attitude)")
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={DEMO_RATE_HZ[args.output]:g}"]
-    overrides += args.overrides
+    overrides += args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args)
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
         overrides.append("mission.set_guid_options=true")
     fcfg = _load(args.config, overrides)
+    _check_bus(fcfg, args.backend)
     port = free_udp_port()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out)
+    cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out,
+                          extra=(("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
+                          + (("--key-file", str(args.key_file), "--require-signing") if args.key_file else ()))
     try:
         proc, info = start_vehicle(cmd)
     except (RuntimeError, OSError) as exc:
@@ -243,6 +278,9 @@ def add_subcommands(sub) -> None:
     f.add_argument("--out", default=None, help="folder for flight.csv, summary.json and plots")
     f.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
     f.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
+    f.add_argument("--key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing key file (64 hex digits or 32 bytes, mode 600); sign everything")
+    f.add_argument("--zenoh", default=None, metavar="ENDPOINT", help="Zenoh bus on, e.g. tcp/127.0.0.1:7447")
     f.set_defaults(func=cmd_fly)
 
     d = sub.add_parser("demo", help="start the bundled vehicle and fly the paper's trajectory over UDP")
@@ -253,4 +291,8 @@ def add_subcommands(sub) -> None:
     d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
+    d.add_argument("--key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing key file; the bundled vehicle then requires signing")
+    d.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                   help="Zenoh bus on for the controller and the vehicle's ground truth")
     d.set_defaults(func=cmd_demo)

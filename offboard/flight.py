@@ -20,8 +20,8 @@ import numpy as np
 from offboard import link as L
 from offboard.control.cascade import Cascade
 from offboard.flight_params import FlightConfig
-from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, Scheduler, StaleWatch,
-                           VehicleClock)
+from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, SaturationWatch, Scheduler,
+                           StaleWatch, VehicleClock)
 from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
@@ -67,14 +67,20 @@ _NAN4 = np.full(4, np.nan)
 
 def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         clock: Callable[[], float] = time.monotonic, interrupt: Callable[[], Optional[str]] = lambda: None,
-        log: Callable[[str], None] = lambda s: None) -> FlightResult:
-    """Fly the mission; FlightSetupError before anything was commanded, else a result."""
+        log: Callable[[str], None] = lambda s: None, signing_key: Optional[bytes] = None) -> FlightResult:
+    """Fly the mission; FlightSetupError before anything was commanded, else a result.
+    ``signing_key`` (32 bytes, else ``link.key_file``): sign every frame (MAVLink 2)."""
     cfg = fcfg.base
     lp, sp, mp = fcfg.link, fcfg.safety, fcfg.mission
     output = cfg.controller.output
     encoder = ENCODERS[output]
     lu = L.parse_url(url)  # LinkUrlError (a ValueError) for a bad one
-    link = L.MavlinkLink(clock, sysid=lp.sysid, compid=lp.compid)
+    if lu.kind in ("udpin", "tcpin") and lu.host == "0.0.0.0":
+        log(f"warning: listening on every interface ({lu}); anyone who can reach port {lu.port} can feed us "
+            f"telemetry: use 127.0.0.1 on one machine, MAVLink signing and a firewall otherwise")
+    signing_key = _signing_key(lp, signing_key, log)
+    link = L.MavlinkLink(clock, sysid=lp.sysid, compid=lp.compid, signing_key=signing_key,
+                         signing_link_id=lp.signing_link_id, accept_unsigned=lp.accept_unsigned)
     try:
         link.open(lu)
     except L.LinkError as exc:
@@ -111,10 +117,49 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
                 except L.LinkTimeout:
                     log(f"warning: no ACK for SET_MESSAGE_INTERVAL {mid}")
         link.on_message = None
-        return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-                    clock, interrupt, log, t_start)
+        bus = None
+        if fcfg.bus.enabled:  # the Zenoh bus (offboard.bus); zenoh is imported only then
+            from offboard.bus import BusError, open_flight_bus
+            try:
+                bus = open_flight_bus(fcfg, disc.sysid, log)
+            except BusError as exc:
+                raise FlightSetupError(str(exc)) from None
+        try:
+            return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
+                        clock, interrupt, log, t_start, bus=bus)
+        finally:
+            if bus is not None:
+                bus.close()
     finally:
         link.close()
+
+
+def _signing_key(lp, key: Optional[bytes], log) -> Optional[bytes]:
+    """The signing secret: given, or read from ``link.key_file``; only its fingerprint is logged."""
+    from offboard.signing import SigningError, SigningKey, load_key
+
+    if key is None and lp.key_file:
+        try:
+            key = load_key(lp.key_file).secret
+        except SigningError as exc:
+            raise FlightSetupError(str(exc)) from None
+    if key is not None:
+        log(f"MAVLink 2 signing on (key {SigningKey(key).fingerprint}, link id {lp.signing_link_id}"
+            f"{', unsigned frames accepted' if lp.accept_unsigned else ''})")
+    return key
+
+
+def _link_fault(link, agg, reboots0: int) -> Optional[str]:
+    """Faults of the link itself that must end the flight: the vehicle rebooted (its boot
+    clock went back; documented choice: fail safe, not re-run the mission), or a second
+    source answers with the target's sysid/compid (the controller will not fly on mixed
+    telemetry)."""
+    if agg.counters.reboots > reboots0:
+        return "vehicle rebooted (its boot clock went back): failing safe"
+    if link.second_source:
+        return (f"a second source at {link.second_source_addr} answers as {link.target[0]}/{link.target[1]}: "
+                f"not flying on mixed telemetry")
+    return None
 
 
 def _thrust_semantics(link, flavour, output, allow_set, log) -> bool:
@@ -153,9 +198,11 @@ def _hover_from_params(link, flavour, cfg, log):
 
 
 def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-         clock, interrupt, log, t_start) -> FlightResult:
+         clock, interrupt, log, t_start, bus=None) -> FlightResult:
     sp, mp = fcfg.safety, fcfg.mission
     traj = make_trajectory(cfg.trajectory)
+    if bus is not None:
+        traj = bus.wrap(traj)  # switchable by <ns>/cmd/trajectory
     duration = duration_s or mp.duration_s or cfg.sim.duration_s
     mission = Mission(mp, flavour, traj, duration, sp.failsafe_mode)
     cascade = Cascade(cfg)
@@ -163,6 +210,9 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     guard = SafetyGuard(sp)
     vclock = VehicleClock(cfg.controller.dt_max_s)
     stale = StaleWatch(sp.stale_after_s)
+    satwatch = SaturationWatch(sp.saturation_window_s, sp.saturation_fraction_max)
+    sat_reason: Optional[str] = None
+    reboots0 = agg.counters.reboots
     rec = _Record()
     mode_changes: list[dict] = []
     last_mode: Optional[str] = None
@@ -199,7 +249,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             if state is not None and stale.stale(t_cycle):
                 stats.stale_cycles += 1
             phase_now = mission.phase
-            error = None
+            error = _link_fault(link, agg, reboots0) or (sat_reason if phase_now in TRACK_PHASES else None)
             if state is not None and fresh:
                 try:
                     guard.check_state(state, in_flight=phase_now in TRACK_PHASES)
@@ -210,7 +260,12 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 landed_state=None if agg.landed is None else agg.landed.landed_state,
                 acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
                 interrupt=interrupt(), error=error)
+            if bus is not None:  # commands, gain changes (a new cascade), operator requests; non-blocking
+                cascade, operator = bus.poll(k, mission, cascade, state)
+                obs = replace(obs, operator=operator)
             act = mission.step(obs)
+            if bus is not None:
+                bus.acted(k, act)
             if act.phase != prev_phase:
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
                 prev_phase = act.phase
@@ -235,6 +290,12 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                         mission_error = str(exc)
                         cmd = None
                         act = mission.step(replace(obs, error=mission_error))
+                if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES:
+                    lim = out.limits
+                    sat_reason = satwatch.observe(t_cycle, bool(
+                        lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
+                        or cmd.thrust_norm >= sp.thrust_max_norm
+                        or float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m))
             elif act.setpoint == Setpoint.IDLE and fresh:
                 if new_state:
                     vclock.step(state.t_s)
@@ -260,15 +321,26 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
                          fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd, work_ms=(clock() - t_cycle) * 1e3,
                          latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3)
+            if bus is not None:  # queued for the bus's publisher thread
+                bus.cycle(k, t_cycle - t_start, state, agg.armed, agg.mode, act, out, mission, stats, sched.missed)
             stats.work(clock() - t_cycle)
             quiet_gc.idle(sched.deadline() - clock())
             if act.finished:
                 result_code, reason = act.exit_code, act.reason
                 break
     stats.missed = sched.missed
+    if bus is not None:
+        bus.finish(k, clock() - t_start, mission.phase.value, agg.armed, agg.mode, mission, stats, sched.missed,
+                   result_code, reason)
     cols = {k: np.asarray(v) for k, v in rec.columns.items()}
     figures = _figures(cols, cfg)
-    return FlightResult(result_code, reason, figures, stats.as_dict(), mode_changes,
+    loop = stats.as_dict()
+    loop["telemetry"] = vars(agg.counters)  # what the aggregator rejected, and why
+    loop["signing"] = link.codec.signing_counters()
+    loop["second_source"] = link.second_source
+    loop["foreign_datagrams"] = link.foreign_datagrams
+    loop["saturation_fraction"] = satwatch.fraction
+    return FlightResult(result_code, reason, figures, loop, mode_changes,
                         [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
                         cols, flavour, clock() - t_start)
 

@@ -59,6 +59,14 @@ class SafetyParams:
     alt_min_m: float = -1.0  # altitude = -z_ned [m], bounds while flying
     alt_max_m: float = 30.0
     failsafe_mode: Literal["land", "hold"] = "land"
+    # sustained saturation (offboard.loop.SaturationWatch): in flight, when more than
+    # saturation_fraction_max of the cycles of the last saturation_window_s are saturated
+    # (cascade thrust/tilt/torque clamps, the guard's thrust limit, or a position error
+    # beyond saturation_err_m: with rate setpoints the vehicle's own mixer saturates out of
+    # our sight), land rather than fight. saturation_fraction_max = 1 turns it off.
+    saturation_window_s: float = _f(2.0, gt=0.0)
+    saturation_fraction_max: float = _f(0.8, gt=0.0, le=1.0)
+    saturation_err_m: float = _f(0.3, gt=0.0)
 
     @property
     def tilt_max_rad(self) -> float:
@@ -84,6 +92,39 @@ class LinkParams:
     state_rate_hz: Optional[float] = _f(None, gt=0.0)  # None: the loop rate (capped at 250)
     sysid: int = _f(255, ge=1, le=255)
     compid: int = _f(190, ge=0, le=255)
+    # MAVLink 2 signing (offboard.signing): the key file's path (never the key itself);
+    # --key-file overrides it. With a key everything sent is signed, and received frames
+    # that are unsigned, badly signed or replayed are dropped unless accept_unsigned.
+    key_file: Optional[str] = None
+    signing_link_id: int = _f(0, ge=0, le=255)
+    accept_unsigned: bool = False
+
+
+@dataclass(frozen=True)
+class BusEndpoints:
+    """Zenoh locators, e.g. ``tcp/127.0.0.1:7447`` (explicit: no scouting unless turned on)."""
+
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BusParams:
+    """The Zenoh bus (``offboard.bus``, whose docstring is the schema). Off unless enabled here or
+    with ``--zenoh ENDPOINT``."""
+
+    enabled: bool = False
+    endpoints: BusEndpoints = BusEndpoints()
+    namespace: Optional[str] = None  # key prefix; None: fleet/v<vehicle sysid>
+    mode: Literal["client", "peer", "router"] = "client"
+    state_rate_hz: float = _f(50.0, gt=0.0)  # <ns>/state
+    control_rate_hz: float = _f(50.0, gt=0.0)  # <ns>/control
+    status_rate_hz: float = _f(1.0, gt=0.0)  # <ns>/status
+    multicast_scouting: bool = False
+    gossip: bool = False
+    on_ground_station_lost: Literal["continue", "hold", "land"] = "continue"
+    allow_arm: bool = False  # <ns>/arm accepted (with mission.arm false: the operator arms)
+    queue_size: int = _f(256, ge=1)  # outgoing messages waiting for the publisher thread
 
 
 @dataclass(frozen=True)
@@ -91,6 +132,7 @@ class FlightParams:
     mission: MissionParams = MissionParams()
     safety: SafetyParams = SafetyParams()
     link: LinkParams = LinkParams()
+    bus: BusParams = BusParams()
 
 
 @dataclass(frozen=True)
@@ -112,8 +154,12 @@ class FlightConfig:
     def link(self) -> LinkParams:
         return self.flight.link
 
+    @property
+    def bus(self) -> BusParams:
+        return self.flight.bus
 
-_SECTIONS = ("mission", "safety", "link")
+
+_SECTIONS = ("mission", "safety", "link", "bus")
 
 
 def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> FlightConfig:

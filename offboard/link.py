@@ -21,12 +21,14 @@ Protocol facts used here are in design/MAVLINK.md.
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import re
 import select
 import socket
 import struct
+import time
 from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Literal, Optional, Sequence, Union
@@ -36,6 +38,7 @@ import numpy as np
 from offboard import modes
 from offboard.geometry import q_from_euler_rpy, q_rotate
 from offboard.modes import Flavour
+from offboard.signing import signing_timestamp
 from offboard.types import VehicleState
 
 # pymavlink's mavutil picks MAVLink 1 unless this is set before it is first imported.
@@ -367,6 +370,34 @@ class Codec:
         """The underlying pymavlink ``MAVLink`` object used for sending (for signing setup)."""
         return self._tx
 
+    # --- MAVLink 2 signing ---------------------------------------------------------------------
+
+    def enable_signing(self, secret: bytes, link_id: int = 0, initial_timestamp: int = 0,
+                       accept_unsigned: bool = False) -> None:
+        """Sign every frame sent from now on and check every frame received.
+
+        ``initial_timestamp`` in 10 us units since 2015-01-01 (``offboard.signing``). A
+        received frame is accepted only with a good signature and a timestamp newer than the
+        last one of its stream (link id, sysid, compid): replays are dropped. With
+        ``accept_unsigned`` an unsigned (or badly signed) frame is still accepted and counted
+        (pymavlink's allow_unsigned_callback semantics); otherwise it becomes BAD_DATA.
+        """
+        enable_signing(self._tx, self._rx, secret, link_id, initial_timestamp, accept_unsigned)
+
+    @property
+    def signing(self) -> bool:
+        return self._tx.signing.sign_outgoing
+
+    def advance_signing_clock(self, timestamp: int) -> None:
+        """Keep the outgoing signing timestamp at least at ``timestamp`` (wall clock, 10 us
+        units): pymavlink only adds 1 per frame, which falls behind real time."""
+        sg = self._tx.signing
+        if sg.sign_outgoing and timestamp > sg.timestamp:
+            sg.timestamp = timestamp
+
+    def signing_counters(self) -> dict:
+        return signing_counters(self._rx)
+
     # --- bytes <-> messages ------------------------------------------------------------------
 
     def pack(self, msg: Any) -> bytes:
@@ -460,6 +491,71 @@ class Codec:
     def param_request_read(self, target_sys: int, target_comp: int, name: str) -> bytes:
         """PARAM_REQUEST_READ by name (param_index -1)."""
         return self.pack(self._tx.param_request_read_encode(target_sys, target_comp, _param_id(name), -1))
+
+
+# =========================================================================================
+# MAVLink 2 signing (shared with sim_bridge.mavlink_face)
+# =========================================================================================
+
+def _strict_check_signature(self: Any, msgbuf: Any, srcSystem: int, srcComponent: int) -> bool:
+    """pymavlink's check_signature with the order fixed: the signature is verified before
+    the stream's timestamp is recorded. pymavlink 2.4 records the timestamp of any frame
+    with a signature block first, so one forged frame with a far-future timestamp would make
+    every genuine frame of that stream look like a replay (a denial of service)."""
+    import hashlib
+
+    sg = self.signing
+    timestamp_buf = msgbuf[-12:-6]
+    link_id = msgbuf[-13]
+    tlow, thigh = self.mav_sign_unpacker.unpack(timestamp_buf)
+    timestamp = tlow + (thigh << 32)
+    h = hashlib.new("sha256")
+    h.update(sg.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != msgbuf[-6:]:
+        return False
+    stream_key = (link_id, srcSystem, srcComponent)
+    last = sg.stream_timestamps.get(stream_key)
+    if last is not None:
+        if timestamp <= last:  # a replay or a reordered frame
+            return False
+    elif timestamp + 6000 * 1000 < sg.timestamp:  # a new stream more than 1 min old
+        return False
+    sg.stream_timestamps[stream_key] = timestamp
+    sg.timestamp = max(sg.timestamp, timestamp)
+    return True
+
+
+def enable_signing(tx: Any, rx: Any, secret: bytes, link_id: int, initial_timestamp: int,
+                   accept_unsigned: bool) -> None:
+    """Set up signing on a pair of pymavlink ``MAVLink`` objects (sender, parser)."""
+    import types
+
+    if not isinstance(secret, (bytes, bytearray)) or len(secret) != 32:
+        raise ValueError("a MAVLink 2 signing key is 32 bytes")
+    if not 0 <= int(link_id) <= 255:
+        raise ValueError(f"signing link id must be 0..255, got {link_id}")
+    for mav in (tx, rx):
+        mav.signing.secret_key = bytes(secret)
+        mav.signing.link_id = int(link_id)
+        mav.signing.timestamp = int(initial_timestamp)
+    tx.signing.sign_outgoing = True
+    rx.signing.sign_outgoing = False
+    rx.signing.allow_unsigned_callback = lambda _mav, _msg_id: bool(accept_unsigned)
+    rx.check_signature = types.MethodType(_strict_check_signature, rx)
+
+
+def signing_counters(rx: Any) -> dict:
+    """What the parser did with signatures: good, bad (wrong key, replayed or stale), and
+    unsigned frames accepted or rejected."""
+    sg = rx.signing
+    if sg.secret_key is None:
+        return {"enabled": False}
+    accepting = sg.allow_unsigned_callback is not None and sg.allow_unsigned_callback(rx, 0)
+    bad = int(sg.badsig_count)
+    return {"enabled": True, "good": int(sg.goodsig_count), "bad_signature": bad,
+            "unsigned_rejected": 0 if accepting else max(int(sg.reject_count) - bad, 0),
+            "unsigned_accepted": max(int(sg.unsigned_count) - bad, 0) if accepting else 0}
 
 
 # =========================================================================================
@@ -638,7 +734,9 @@ class TelemetryAggregator:
         if last is not None and t_s < last:
             if t_s < last - _REBOOT_BACKSTEP_S:
                 self._counters.reboots += 1
+                hb = self.heartbeat  # untimed and current (sent at once on the reboot's mode change): kept
                 self._clear()
+                self.heartbeat = hb
             else:
                 self._counters.out_of_order += 1
                 return False
@@ -810,9 +908,14 @@ class MavlinkLink:
 
     def __init__(self, clock: Clock, *, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID,
                  mav_type: int = _mavlink.MAV_TYPE_GCS, on_message: Optional[Callable[[Message], None]] = None,
-                 heartbeat_period_s: float = 1.0, pending_max: int = 4096) -> None:
+                 heartbeat_period_s: float = 1.0, pending_max: int = 4096,
+                 signing_key: Optional[bytes] = None, signing_link_id: int = 0, accept_unsigned: bool = False,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         self._clock = clock
         self.codec = Codec(sysid, compid)
+        self._wall_clock = wall_clock
+        if signing_key is not None:  # sign everything sent, from the first HEARTBEAT on
+            self.codec.enable_signing(signing_key, signing_link_id, signing_timestamp(wall_clock()), accept_unsigned)
         self._mav_type = mav_type
         self.on_message = on_message
         self._hb_period = float(heartbeat_period_s)
@@ -825,6 +928,14 @@ class MavlinkLink:
         self.flavour: Optional[Flavour] = None
         self._param_types: dict[str, int] = {}
         self.last_confirmation = 0  # confirmation field of the last COMMAND_LONG sent
+        self.peer: Optional[tuple] = None  # udpin: the autopilot's address once found
+        self._last_addr: Optional[tuple] = None
+        self._foreign = Codec(sysid, compid)  # parses datagrams from other addresses (not our state)
+        if signing_key is not None:  # with signing, only a validly signed impostor counts as a second source
+            self._foreign.enable_signing(signing_key, signing_link_id, signing_timestamp(wall_clock()), accept_unsigned)
+        self.second_source = 0  # datagrams from another address claiming the target's ids
+        self.second_source_addr = ""
+        self.foreign_datagrams = 0  # datagrams from other addresses, other ids
 
     # --- life cycle ---------------------------------------------------------------------------
 
@@ -912,6 +1023,8 @@ class MavlinkLink:
             conn.write(buf)
         except Exception as exc:
             raise LinkError(_one_line(f"send on {self._url} failed: {exc}")) from exc
+        if self.codec.signing:  # the next frame's signing timestamp follows the wall clock
+            self.codec.advance_signing_clock(signing_timestamp(self._wall_clock()))
 
     def send_heartbeat(self) -> None:
         self.send(self.codec.heartbeat(self._mav_type))
@@ -921,18 +1034,63 @@ class MavlinkLink:
             self._last_hb_tx = now
             self.send_heartbeat()
 
+    def _recv_udpin(self, conn: Any) -> bytes:
+        """One datagram of a udpin link, with its sender pinned: once the autopilot is found
+        (:meth:`wait_heartbeat`), datagrams from any other address are not parsed into our
+        state and do not redirect our replies (pymavlink would send to every address heard);
+        those carrying the target's sysid/compid count in ``second_source``, others in
+        ``foreign_datagrams``."""
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        if self.peer is not None and addr != self.peer:
+            msgs = self._foreign.parse(data)
+            if self.target is not None and any((m.get_srcSystem(), m.get_srcComponent()) == self.target for m in msgs):
+                self.second_source += 1
+                self.second_source_addr = f"{addr[0]}:{addr[1]}"
+            else:
+                self.foreign_datagrams += 1
+            return b"\x00"  # not empty: more may be waiting
+        if addr not in conn.clients:
+            conn.clients.add(addr)
+        conn.clients_last_alive[addr] = time.time()
+        self._last_addr = addr
+        return data
+
     def _read(self, max_reads: int) -> list[Message]:
         conn = self._require_open()
         out: list[Message] = []
+        udpin = self._url is not None and self._url.kind == "udpin" and hasattr(conn, "port") \
+            and hasattr(conn, "clients")
         for _ in range(max_reads):
             try:
-                data = conn.recv(4096)
+                data = self._recv_udpin(conn) if udpin else conn.recv(4096)
             except Exception as exc:
                 raise LinkError(_one_line(f"receive on {self._url} failed: {exc}")) from exc
             if not data:
                 break
-            out.extend(self.codec.parse(data if isinstance(data, bytes) else bytes(data, "latin-1")))
+            if data == b"\x00":
+                continue
+            msgs = self.codec.parse(data if isinstance(data, bytes) else bytes(data, "latin-1"))
+            if udpin:
+                for m in msgs:
+                    m._link_addr = self._last_addr  # noqa: SLF001 - where it came from, for pinning
+            out.extend(msgs)
         return out
+
+    def pin_peer(self, addr: Optional[tuple]) -> None:
+        """Take datagrams (udpin) only from ``addr`` and send only to it."""
+        self.peer = addr
+        conn = self._conn
+        if addr is not None and conn is not None and hasattr(conn, "clients"):
+            conn.clients.intersection_update({addr})
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
 
     def poll(self, max_msgs: int = 256) -> list[Message]:
         """Messages received so far (at most ``max_msgs``; the rest wait for the next call).
@@ -1003,7 +1161,10 @@ class MavlinkLink:
             flavour = modes.flavour_of_autopilot(m.autopilot)
             if flavour is None or (sysid is not None and m.get_srcSystem() != sysid):
                 return None
+            found_at[0] = getattr(m, "_link_addr", None)
             return Discovery(m.get_srcSystem(), m.get_srcComponent(), flavour, int(m.type))
+
+        found_at: list[Optional[tuple]] = [None]
 
         # heartbeats already queued by poll() or an earlier call count too
         d = next((x for x in map(match, list(self._pending)) if x is not None), None)
@@ -1014,6 +1175,8 @@ class MavlinkLink:
                     f"no autopilot HEARTBEAT (PX4 or ArduPilot, compid 1) on {self._url} "
                     f"within {timeout_s:g} s"))
         self.set_target(d.sysid, d.compid, d.flavour)
+        if found_at[0] is not None:
+            self.pin_peer(found_at[0])
         return d
 
     def command(self, cmd_id: int, params: Sequence[float] = (), timeout_s: float = 1.5,

@@ -368,3 +368,45 @@ class SafetyGuard:
             self.limited += 1
         self.last_good = out
         return out
+
+
+class SaturationWatch:
+    """Sustained saturation: a vehicle that cannot follow (a weak or failed motor, too much
+    payload, a strong wind) shows up as a controller that stays at its limits.
+
+    ``observe(now_s, saturated)`` once per control cycle in flight; it returns the failsafe
+    reason once the cycles of the last ``window_s`` (local clock, the window full) are
+    saturated for more than ``fraction_max``, else None. Short saturation (a take-off
+    transient, a gust) does not trip it. ``reset()`` when the flight phase changes.
+    """
+
+    def __init__(self, window_s: float, fraction_max: float) -> None:
+        self.window_s = float(window_s)
+        self.fraction_max = float(fraction_max)
+        self._samples: list[tuple[float, bool]] = []
+        self._i0 = 0
+        self._n_sat = 0
+        self.fraction = 0.0
+        self._t_first: Optional[float] = None
+
+    def reset(self) -> None:
+        self._samples, self._i0, self._n_sat, self.fraction = [], 0, 0, 0.0
+        self._t_first = None
+
+    def observe(self, now_s: float, saturated: bool) -> Optional[str]:
+        if self._t_first is None:
+            self._t_first = now_s
+        self._samples.append((now_s, bool(saturated)))
+        self._n_sat += bool(saturated)
+        while self._samples[self._i0][0] < now_s - self.window_s:
+            self._n_sat -= self._samples[self._i0][1]
+            self._i0 += 1
+        if self._i0 > 4096:  # drop the consumed head now and then
+            self._samples = self._samples[self._i0:]
+            self._i0 = 0
+        n = len(self._samples) - self._i0
+        self.fraction = self._n_sat / n if n else 0.0
+        if now_s - self._t_first >= self.window_s and self.fraction > self.fraction_max:
+            return (f"sustained saturation: {100 * self.fraction:.0f}% of the last {self.window_s:g} s at the limits "
+                    f"or off the track (safety.saturation_fraction_max {self.fraction_max:g})")
+        return None

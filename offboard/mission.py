@@ -82,6 +82,7 @@ class Observation:
     acks: Mapping[int, Ack] = field(default_factory=dict)  # latest COMMAND_ACK per command
     interrupt: Optional[str] = None  # e.g. "interrupted (SIGINT)"
     error: Optional[str] = None  # a guard's reason (stale, fence, NaN, ...)
+    operator: Optional[str] = None  # an operator's request (offboard.bus): "hold", "land" or "arm"
 
     def on_ground(self) -> bool:
         if self.landed_state is not None and self.landed_state != 0:
@@ -153,6 +154,7 @@ class Mission:
         self._end_ref: Optional[Reference] = None
         self._fs_ref: Optional[Reference] = None
         self._land_since: Optional[float] = None
+        self._operator_arm = False
 
     # --- helpers ------------------------------------------------------------------------------
 
@@ -200,6 +202,8 @@ class Mission:
             return self._fail(obs, obs.error)
         if self.phase not in (Phase.WAIT_ESTIMATE,) and not obs.fresh:
             return self._fail(obs, "telemetry stale")
+        if obs.operator:
+            self._operator(obs)
         handler = {
             Phase.WAIT_ESTIMATE: self._wait_estimate, Phase.STREAM_WARMUP: self._stream_warmup,
             Phase.ARM: self._arm, Phase.SWITCH_MODE: self._switch_mode, Phase.TAKEOFF: self._takeoff_step,
@@ -230,7 +234,7 @@ class Mission:
         if obs.armed:
             self._enter(Phase.SWITCH_MODE, obs.now_s)
             return self._switch_mode(obs)
-        if not self.p.arm:  # wait for the pilot, as long as the command attempts would last
+        if not self.p.arm and not self._operator_arm:  # the pilot (or the operator) arms
             limit = self.p.command_timeout_s * (self.p.command_retries + 1)
             if obs.now_s - self.t_phase > limit:
                 return self._fail(obs, f"vehicle not armed within {limit:g} s (mission.arm is false)")
@@ -324,6 +328,19 @@ class Mission:
         if err:
             return self._fail(obs, err)
         return Action(Phase.DISARM, command=cmd)
+
+    def _operator(self, obs: Observation) -> None:
+        """An operator's request: "arm" lets ARM send the arming command when mission.arm is
+        false; "hold" / "land" in TAKEOFF or FLY end the flight as ``mission.on_done`` would,
+        at the current reference's point. Anything else is ignored here (the bus replies)."""
+        if obs.operator == "arm":
+            self._operator_arm = True
+        elif obs.operator in ("hold", "land") and self.phase in (Phase.TAKEOFF, Phase.FLY):
+            t_v = obs.state.t_s
+            ref = (self.trajectory.sample(t_v - self._fly_t0) if self.phase == Phase.FLY
+                   else self._takeoff_traj.sample(t_v - self._takeoff_t0))
+            self._end_ref = HoverTrajectory(tuple(float(v) for v in ref.pos_ned_m), ref.yaw_rad).sample(0.0)
+            self._enter(Phase.HOLD if obs.operator == "hold" else Phase.LAND, obs.now_s)
 
     def _failsafe(self, obs: Observation) -> Action:
         """Hold or Land first (confirmed by HEARTBEAT), then finish with exit 1. Nothing to

@@ -158,6 +158,30 @@ class ParamVariation:
     mapping: tuple[ParamName, ParamName, ParamName, ParamName] = ("mass", "ixx", "iyy", "izz")
 
 
+AxisName = Literal["roll", "pitch", "yaw"]
+
+
+@dataclass(frozen=True)
+class AttitudeReference:
+    """Attitude-only reference mode (issue 5, flip scenario): instead of a position
+    trajectory, every controller's attitude part tracks q_d(t) = a rotation about one body
+    axis at a constant rate, from ``start_s`` for ``turns`` full turns (then level), while the
+    runner holds altitude with the thrust (tilt-compensated, minimum thrust when inverted)."""
+
+    enabled: bool = False
+    axis: AxisName = "pitch"
+    rate_deg_s: float = _f(90.0, gt=0.0)
+    start_s: float = _f(1.0, ge=0.0)
+    turns: float = _f(1.0, gt=0.0)
+    yaw_rate_deg_s: float = 0.0  # a simultaneous heading change about the world z axis
+    alt_p_1_s2: float = _f(1.0, ge=0.0)  # altitude hold: a_z = -kp e_z - kd v_z
+    alt_d_1_s: float = _f(2.0, ge=0.0)
+
+    @property
+    def rate_rad_s(self) -> float:
+        return math.radians(self.rate_deg_s)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     physics_rate_hz: float = _f(1000.0, gt=0.0, le=100000.0)
@@ -182,6 +206,9 @@ class SimConfig:
     delay_s: float = _f(0.0, ge=0.0)  # measurement delay seen by the controller
     ground: bool = True  # the vehicle cannot sink below ground_down_m
     ground_down_m: float = 0.0
+    plant_mass_scale: float = _f(1.0, gt=0.0)  # plant only: the controller keeps vehicle.mass_kg
+    plant_inertia_scale: float = _f(1.0, gt=0.0)  # plant only: J of the plant = scale * vehicle J
+    attitude_reference: AttitudeReference = AttitudeReference()
 
 
 @dataclass(frozen=True)

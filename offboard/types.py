@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -40,9 +40,8 @@ class Reference:
     yaw_acc_rad_s2: float = 0.0
 
 
-@dataclass(frozen=True)
-class Limits:
-    """Which limits a controller step hit."""
+class Limits(NamedTuple):
+    """Which limits a controller step hit (a NamedTuple: built every cycle, cheap)."""
 
     tilt_clamped: bool = False
     thrust_clamped: bool = False
@@ -52,7 +51,7 @@ class Limits:
     torque_clamped: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: built every cycle and a frozen init costs 2 us; read-only by contract
 class ControlOutput:
     """One step of a cascade: all three outputs of CONTROL.md plus its internals.
 

@@ -410,6 +410,25 @@ class Autopilot:
         self.pos.reset()
         self._event(t, "disarm", f"disarmed: {reason}", reason=reason)
 
+    def reboot(self, t: float, st: StateIn) -> None:
+        """An in-air restart (``sim-vehicle --fault reboot@T``): setpoints forgotten, the
+        boot mode (HOLD / LOITER) holding the current position, failsafe timers cleared.
+        The vehicle stays armed (see ``sim_bridge.vehicle.Fault``)."""
+        self.attitude_sp = None
+        self.actuator_sp = None
+        self.last_sp_t = -math.inf
+        self.failsafe_since = None
+        self.guided_timed_out = False
+        self.guided_takeoff = False
+        self.rate.reset()
+        self.pos.reset()
+        old = self.mode
+        self.mode = "HOLD" if self.flavour == "px4" else "LOITER"
+        self._capture_hold(st)
+        self._event(t, "reboot", "rebooted in the air", old=old)
+        if old != self.mode:
+            self._event(t, "mode", f"mode {old} -> {self.mode}: reboot", old=old, new=self.mode, reason="reboot")
+
     def cmd_set_mode(self, t: float, mode: Optional[str], st: StateIn) -> tuple[int, str]:
         """A DO_SET_MODE / SET_MODE request for a canonical mode name (None: not decodable)."""
         allowed = {"px4": ("OFFBOARD", "HOLD", "LAND", "POSCTL"),

@@ -2,7 +2,7 @@
 
     sim-vehicle [--config FILE] [--set KEY=VALUE ...] [--url URL] [--autopilot px4|ardupilot]
                 [--sysid N] [--compid N] [--speed K] [--log-dir DIR] [--duration S]
-                [--home LAT,LON,ALT]
+                [--home LAT,LON,ALT] [--key-file PATH [--require-signing]] [--fault SPEC ...]
 
 Once the socket is open it prints one line on stdout::
 
@@ -79,8 +79,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--log-dir", default=None, help="write vehicle.jsonl and vehicle.tlog here")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT", help="publish ground truth on Zenoh (sim_bridge.bus_truth)")
+    p.add_argument("--zenoh-namespace", default=None, metavar="NS", help="its key prefix (default sim/<sysid>)")
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (default PX4 SITL's)")
+    p.add_argument("--key-file", default=None, metavar="PATH",
+                   help="MAVLink 2 signing key (64 hex digits or 32 raw bytes, mode 600): sign everything sent")
+    p.add_argument("--require-signing", action="store_true",
+                   help="with --key-file: drop (and count) unsigned, badly signed and replayed frames")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault at simulated time T: reboot@T (boot clock and mode reset), "
+                        "motor=I:SCALE@T (rotor I, 0..3, max speed times SCALE)")
     return p
+
+
+def _parse_faults(specs: list[str]):
+    from sim_bridge.vehicle import Fault
+    out = []
+    for spec in specs:
+        what, at, t_text = spec.partition("@")
+        try:
+            t = float(t_text)
+        except ValueError:
+            t = math.nan
+        if not at or not (math.isfinite(t) and t >= 0.0):
+            raise _UsageError(f"--fault {spec!r}: expected reboot@T or motor=I:SCALE@T with T >= 0 (simulated s)")
+        if what == "reboot":
+            out.append(Fault("reboot", t))
+            continue
+        kind, eq, arg = what.partition("=")
+        idx, colon, scale_text = arg.partition(":")
+        try:
+            i, scale = int(idx), float(scale_text)
+        except ValueError:
+            i, scale = -1, math.nan
+        if kind != "motor" or not eq or not colon or not 0 <= i <= 3 or not (math.isfinite(scale) and 0.0 <= scale <= 1.0):
+            raise _UsageError(f"--fault {spec!r}: expected reboot@T or motor=I:SCALE@T (I in 0..3, SCALE in 0..1)")
+        out.append(Fault("motor", t, i, scale))
+    return out
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -93,6 +128,16 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
             raise _UsageError(f"--duration {args.duration}: must be > 0")
         home = _parse_home(args.home) if args.home else None
+        faults = _parse_faults(args.fault)
+        key = None
+        if args.require_signing and not args.key_file:
+            raise _UsageError("--require-signing needs --key-file")
+        if args.key_file:
+            from offboard.signing import SigningError, load_key
+            try:
+                key = load_key(args.key_file)
+            except SigningError as exc:
+                raise _UsageError(str(exc)) from None
         cfg = load_config(args.config or _default_config(), args.set)
     except _UsageError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
@@ -104,6 +149,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from sim_bridge.vehicle import SimVehicle
 
     vehicle = SimVehicle(cfg, args.autopilot, args.sysid, args.compid)
+    vehicle.faults = faults
     jsonl = tlog_f = None
     epoch = time.time()
     if args.log_dir:
@@ -116,19 +162,38 @@ def main(argv: Optional[list[str]] = None) -> int:
             print(f"sim-vehicle: error: --log-dir {args.log_dir}: {exc.strerror or exc}", file=sys.stderr)
             return 2
 
+    truth_bus = None
+    if args.zenoh:  # ground truth on the bus: the records vehicle.jsonl gets
+        from offboard.bus import BusError
+        from sim_bridge.bus_truth import TruthBus
+        try:
+            truth_bus = TruthBus(args.zenoh, args.zenoh_namespace or f"sim/{args.sysid}", vehicle)
+        except BusError as exc:
+            print(f"sim-vehicle: error: --zenoh: {exc}", file=sys.stderr)
+            return 2
+
     def log(obj) -> None:
         if jsonl is not None:
             jsonl.write(json.dumps(obj, allow_nan=True) + "\n")
+        if truth_bus is not None:
+            truth_bus.offer(obj)
 
     def on_event(e) -> None:
         log({"type": "event", "t": e.t_s, "kind": e.kind, "text": e.text, "data": e.data})
 
     try:
-        face = MavlinkFace(vehicle, args.url, home or Home(), TlogWriter(tlog_f, epoch) if tlog_f else None, on_event)
+        face = MavlinkFace(vehicle, args.url, home or Home(), TlogWriter(tlog_f, epoch) if tlog_f else None, on_event,
+                           signing_key=None if key is None else key.secret, require_signing=args.require_signing,
+                           wall_clock=time.time)
     except FaceError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        if truth_bus is not None:
+            truth_bus.close()
         return 2
 
+    if face.kind == "udpin" and face.local_addr[0] == "0.0.0.0" and not args.require_signing:
+        print(f"sim-vehicle: warning: listening on every interface ({args.url}) without --require-signing: "
+              f"anyone who can reach the port can arm and fly it", file=sys.stderr)
     stop = {"sig": None}
 
     def _stop(signum, _frame) -> None:
@@ -137,7 +202,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     ready = {"url": args.url, "local": f"{face.local_addr[0]}:{face.local_addr[1]}", "sysid": args.sysid,
              "compid": args.compid, "autopilot": args.autopilot, "speed": args.speed,
-             "physics_rate_hz": cfg.sim.physics_rate_hz}
+             "physics_rate_hz": cfg.sim.physics_rate_hz,
+             "signing": None if key is None else {"key": key.fingerprint, "required": args.require_signing}}
     from offboard.config import config_to_dict
     log({"type": "start", "wall_epoch_s": epoch, **ready, "config": config_to_dict(cfg)})
     print("READY " + json.dumps(ready), flush=True)
@@ -149,8 +215,10 @@ def main(argv: Optional[list[str]] = None) -> int:
             signal.signal(s, h)
         ap = vehicle.ap
         log({"type": "end", "t": vehicle.t, "counters": ap.counters, "accepted": ap.accepted,
-             "sent": face.sent, "received": face.received, "bad": face.bad})
+             "sent": face.sent, "received": face.received, "bad": face.bad, "signing": face.signing_counters()})
         face.close()
+        if truth_bus is not None:
+            truth_bus.close()
         for f in (jsonl, tlog_f):
             if f is not None:
                 f.close()

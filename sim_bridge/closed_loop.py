@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.allocation import Mixer
-from offboard.geometry import normalize, q_from_euler_rpy, q_mul, q_exp_rate
+from offboard.geometry import normalize, q_conj, q_exp_rate, q_from_euler_rpy, q_mul, q_rotate
 from offboard.metrics import FlightFigures, flight_figures
 from offboard.params import Config, SimConfig
 from offboard.trajectory import make_trajectory
-from offboard.types import ControlOutput, VehicleState
+from offboard.types import ControlOutput, Limits, Reference, VehicleState
 from sim_bridge.dynamics import Plant, PlantParams, Truth
 
 
@@ -32,9 +32,90 @@ def initial_x(cfg: Config) -> list:
     return Plant.initial_state(ini.pos_ned_m, ini.vel_ned_m_s, q0, ini.rate_frd_rad_s, (hover,) * 4)
 
 
+def plant_vehicle(cfg: Config):
+    """The plant's vehicle: ``cfg.vehicle`` with ``sim.plant_mass_scale`` and
+    ``sim.plant_inertia_scale`` applied (the controllers keep the nominal values)."""
+    v, sim = cfg.vehicle, cfg.sim
+    if sim.plant_mass_scale == 1.0 and sim.plant_inertia_scale == 1.0:
+        return v
+    from dataclasses import replace
+
+    return replace(v, mass_kg=v.mass_kg * sim.plant_mass_scale,
+                   inertia_kg_m2=tuple(j * sim.plant_inertia_scale for j in v.inertia_kg_m2))
+
+
 def make_plant(cfg: Config) -> Plant:
-    return Plant(PlantParams.build(cfg.vehicle, cfg.sim, cfg.gravity_m_s2), initial_x(cfg),
+    return Plant(PlantParams.build(plant_vehicle(cfg), cfg.sim, cfg.gravity_m_s2), initial_x(cfg),
                  cfg.sim.ground, cfg.sim.ground_down_m)
+
+
+_AXES = {"roll": 0, "pitch": 1, "yaw": 2}
+
+
+def attitude_reference(cfg: Config, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q_d(t), w_d, w_d_dot (FRD) of ``sim.attitude_reference``: level until start_s, then a
+    rotation about one body axis at a constant rate for ``turns`` turns, then level again,
+    composed with a heading change at ``yaw_rate_deg_s`` about the world z axis over the same
+    time: q_d = q_z(psi(t)) (x) q_axis(angle(t)). (w_d_dot is not defined at the two steps of
+    the rate and given as 0 there.)"""
+    ar = cfg.sim.attitude_reference
+    rate = ar.rate_rad_s
+    yaw_rate = math.radians(ar.yaw_rate_deg_s)
+    t_end = ar.start_s + ar.turns * 2.0 * math.pi / rate
+    tau = min(max(t - ar.start_s, 0.0), t_end - ar.start_s)
+    moving = ar.start_s < t < t_end
+    ang, psi = rate * tau, yaw_rate * tau
+    i = _AXES[ar.axis]
+    q_ax = np.zeros(4)
+    q_ax[0] = math.cos(0.5 * ang)
+    q_ax[1 + i] = math.sin(0.5 * ang)
+    q = q_mul(np.array([math.cos(0.5 * psi), 0.0, 0.0, math.sin(0.5 * psi)]), q_ax)
+    w_ax = np.zeros(3)
+    if not moving:
+        return q, np.zeros(3), np.zeros(3)
+    w_ax[i] = rate
+    v = q_rotate(q_conj(q_ax), np.array([0.0, 0.0, yaw_rate]))  # R_axis^T e3 psi_dot
+    return q, w_ax + v, -np.cross(w_ax, v)  # d/dt R^T u = -w x R^T u
+
+
+def hold_thrust_n(cfg: Config, state: VehicleState, hold_down_m: float) -> float:
+    """Altitude hold of the attitude reference mode, the same for every controller:
+    a_z = -kp (z - z_hold) - kd v_z, F = m (g - a_z) / b3_z with b3_z = (R e3)_z >= 0.2,
+    and the minimum thrust (10 % of m g) while the body z axis points up."""
+    ar = cfg.sim.attitude_reference
+    m, g = cfg.vehicle.mass_kg, cfg.gravity_m_s2
+    w, x, y, _ = (float(a) for a in state.q_wxyz)
+    b3z = 1.0 - 2.0 * (x * x + y * y)
+    if b3z < 0.2:
+        return 0.1 * m * g
+    az = -ar.alt_p_1_s2 * (float(state.pos_ned_m[2]) - hold_down_m) - ar.alt_d_1_s * float(state.vel_ned_m_s[2])
+    return min(max(m * (g - az) / b3z, 0.1 * m * g), 2.0 * m * g)
+
+
+def attitude_step(controller, state: VehicleState, q_d, w_d, w_d_dot, thrust_n: float, dt_s: float) -> ControlOutput:
+    """One step of a controller's attitude part alone. Baselines have
+    ``update_attitude(state, q_d, w_d, w_d_dot, thrust_n, dt)``; the paper's cascade is driven
+    through its AFTSMC (``controller.attitude``) with the same inputs."""
+    fn = getattr(controller, "update_attitude", None)
+    if fn is not None:
+        return fn(state, q_d, w_d, w_d_dot, thrust_n, dt_s)
+    from offboard.control.attitude import AFTSMC
+
+    att = getattr(controller, "attitude", None)
+    if not isinstance(att, AFTSMC):
+        raise TypeError(f"{type(controller).__name__}: no attitude-only interface")
+    if not state.is_finite():
+        z = np.zeros(3)
+        return ControlOutput(False, 0.0, 0.0, z, z, np.asarray(q_d, dtype=float))
+    a = att.update(state.q_wxyz, state.rate_frd_rad_s, q_d, w_d, w_d_dot, dt_s)
+    curve = getattr(controller, "curve", None)
+    return ControlOutput(
+        valid=math.isfinite(float(a.torque_frd_nm.sum() + a.rate_cmd_frd_rad_s.sum())),
+        thrust_n=thrust_n, thrust_norm=curve.to_norm(thrust_n) if curve is not None else 0.0,
+        torque_frd_nm=a.torque_frd_nm, rate_cmd_frd_rad_s=a.rate_cmd_frd_rad_s,
+        q_d_wxyz=np.asarray(q_d, dtype=float), e_att=a.e, e0=a.e0, s=a.s, K_hat=a.K_hat,
+        w_d_frd_rad_s=np.asarray(w_d, dtype=float),
+        limits=Limits(K_hat_clamped=a.K_hat_clamped, torque_clamped=a.torque_clamped))
 
 
 class Sensor:
@@ -107,12 +188,23 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     steps = int(math.floor(duration / dt_ctrl + 1e-9))
     rec = Record()
     nan = False
+    att_mode = cfg.sim.attitude_reference.enabled
+    if att_mode:  # attitude-only: hold the start position's altitude, e_pos is the drift from it
+        p0 = np.array(cfg.sim.initial.pos_ned_m, dtype=float)
+        hold_down = float(p0[2])
+        hold_ref = Reference(p0, np.zeros(3), np.zeros(3))
     for k in range(steps + 1):
         truth = plant.truth()
         state = sensor.measure(truth)
         t = k * dt_ctrl
-        ref = traj.sample(t)
-        out: ControlOutput = controller.update(state, ref, dt_ctrl if k else 0.0)
+        if att_mode:
+            ref = hold_ref
+            q_d, w_d, w_d_dot = attitude_reference(cfg, t)
+            out: ControlOutput = attitude_step(controller, state, q_d, w_d, w_d_dot,
+                                               hold_thrust_n(cfg, state, hold_down), dt_ctrl if k else 0.0)
+        else:
+            ref = traj.sample(t)
+            out = controller.update(state, ref, dt_ctrl if k else 0.0)
         sat = False
         if not out.valid or not np.all(np.isfinite(truth.pos_ned_m)):
             nan = True
@@ -123,7 +215,7 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
         else:
             plant.set_input((out.thrust_n, *out.torque_frd_nm))
         rec.add(t=t, pos=truth.pos_ned_m, vel=truth.vel_ned_m_s, q=truth.q_wxyz, rate=truth.rate_frd_rad_s,
-                ref_pos=ref.pos_ned_m, q_d=out.q_d_wxyz, e_pos=out.e_pos_ned_m, e_att=out.e_att, e0=out.e0,
+                ref_pos=ref.pos_ned_m, q_d=out.q_d_wxyz, e_pos=(truth.pos_ned_m - ref.pos_ned_m) if att_mode else out.e_pos_ned_m, e_att=out.e_att, e0=out.e0,
                 s=out.s, K_hat=out.K_hat, n_hat=out.n_hat, d_hat=out.d_hat, thrust_n=out.thrust_n,
                 thrust_norm=out.thrust_norm, torque=out.torque_frd_nm, rate_cmd=out.rate_cmd_frd_rad_s,
                 rotor=truth.rotor_speed_rad_s, saturated=sat, on_ground=truth.on_ground)

@@ -15,7 +15,15 @@ clock, i.e. the simulated time: with ``--speed K`` they advance K times faster t
 
 Bundled-vehicle extras (not in PX4 or ArduPilot): rejection counters as NAMED_VALUE_INT
 (``REJ_NAN``, ``REJ_QNORM``, ``REJ_TARGET``, ``REJ_MASK``, ``REJ_RATES``, ``REJ_GROUP``,
-``REJ_RANGE``, ``SP_OK``) at 1 Hz and soon after a change, and a STATUSTEXT per transition.
+``REJ_RANGE``, ``SP_OK``; with a signing key also ``REJ_NOSIG``, ``REJ_BADSIG``, the latter
+counting wrong-key, replayed and stale frames) at 1 Hz and soon after a change, and a
+STATUSTEXT per transition.
+
+MAVLink 2 signing (``signing_key``): every frame sent is signed; with ``require_signing``
+a received frame is handled only if its signature is good and its timestamp is newer than
+the last of its stream (link id, sysid, compid), so unsigned, forged and replayed frames
+never reach the autopilot. Without ``require_signing`` unsigned frames are still handled
+(and counted).
 """
 
 from __future__ import annotations
@@ -126,7 +134,9 @@ class MavlinkFace:
     """Sans-clock protocol engine over a UDP socket. Time comes in as ``t`` (simulated)."""
 
     def __init__(self, vehicle: SimVehicle, url: str = "udpout:127.0.0.1:14540", home: Home = Home(),
-                 tlog: Optional[TlogWriter] = None, on_event: Optional[Callable[[Event], None]] = None):
+                 tlog: Optional[TlogWriter] = None, on_event: Optional[Callable[[Event], None]] = None,
+                 signing_key: Optional[bytes] = None, require_signing: bool = False,
+                 wall_clock: Optional[Callable[[], float]] = None):
         self.v = vehicle
         self.ap = vehicle.ap
         self.flavour = self.ap.flavour
@@ -151,6 +161,19 @@ class MavlinkFace:
         self.mav = mavlink.MAVLink(self._sink, srcSystem=self.ap.sysid, srcComponent=self.ap.compid)
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
+        # MAVLink 2 signing: sign everything sent; with require_signing drop every frame that
+        # is unsigned, badly signed or replayed (counted, never handled)
+        self.require_signing = bool(require_signing)
+        self._wall_clock = wall_clock
+        if require_signing and signing_key is None:
+            raise FaceError("require_signing needs a signing key")
+        if signing_key is not None:
+            from offboard.link import enable_signing
+            from offboard.signing import signing_timestamp
+            self._signing_ts = signing_timestamp
+            enable_signing(self.mav, self.rx, signing_key, 0,
+                           signing_timestamp(wall_clock()) if wall_clock is not None else 0,
+                           accept_unsigned=not require_signing)
         self.intervals: dict[int, Optional[float]] = {STREAM_IDS[n]: 1.0 / r for n, r in DEFAULT_RATES_HZ.items()}
         self.next_due: dict[int, float] = {mid: 0.0 for mid in self.intervals}
         self.next_heartbeat = 0.0
@@ -160,6 +183,7 @@ class MavlinkFace:
         self.sent = 0
         self.received = 0
         self.bad = 0
+        self.handler_errors = 0  # a handler raised (a bug): counted in bad too
 
     # --- transport ----------------------------------------------------------------------
 
@@ -169,7 +193,15 @@ class MavlinkFace:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    def signing_counters(self) -> dict:
+        from offboard.link import signing_counters
+        return signing_counters(self.rx)
+
     def _send(self, t: float, msg) -> None:
+        if self._wall_clock is not None and self.mav.signing.sign_outgoing:
+            ts = self._signing_ts(self._wall_clock())
+            if ts > self.mav.signing.timestamp:
+                self.mav.signing.timestamp = ts
         self.mav.send(msg)
         frame = self._sink.take()
         for peer in self.peers:
@@ -195,19 +227,34 @@ class MavlinkFace:
                 self.peers.append(addr)
                 if len(self.peers) > 8:
                     self.peers.pop(1 if self.kind == "udpout" else 0)
-            for msg in self.rx.parse_buffer(data) or ():
-                if msg.get_type() == "BAD_DATA":
-                    self.bad += 1
-                    continue
-                self.received += 1
-                n += 1
-                if self.tlog is not None:
-                    self.tlog.write(t, bytes(msg.get_msgbuf()))
-                try:
-                    self.handle(t, msg)
-                except Exception:  # one bad message must not take the vehicle down
-                    self.bad += 1
-                    traceback.print_exc(file=sys.stderr)
+            n += self.receive(t, data)
+
+    def receive(self, t: float, data: bytes) -> int:
+        """Parse and handle one datagram's bytes (the sans-I/O entry point); returns how many
+        messages were handled. Never raises: a bad frame or a failing handler is counted."""
+        n = 0
+        try:
+            msgs = self.rx.parse_buffer(data) or ()
+        except Exception:  # robust_parsing turns frame errors into BAD_DATA; anything else: count it
+            self.bad += 1
+            return 0
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad += 1
+                if self.rx.signing.secret_key is not None:
+                    self.counters_dirty = True  # maybe a signing rejection: announce soon
+                continue
+            self.received += 1
+            n += 1
+            if self.tlog is not None:
+                self.tlog.write(t, bytes(msg.get_msgbuf()))
+            try:
+                self.handle(t, msg)
+            except Exception:  # one bad message must not take the vehicle down
+                self.bad += 1
+                self.handler_errors += 1
+                traceback.print_exc(file=sys.stderr)
+        return n
 
     # --- helpers ------------------------------------------------------------------------
 
@@ -226,7 +273,7 @@ class MavlinkFace:
     def events(self, t: float, events: list[Event]) -> None:
         """Announce autopilot events: STATUSTEXT for transitions, counters for rejections."""
         for e in events:
-            if e.kind in ("mode", "arm", "disarm", "failsafe", "landed"):
+            if e.kind in ("mode", "arm", "disarm", "failsafe", "landed", "reboot", "fault"):
                 sev = mavlink.MAV_SEVERITY_WARNING if e.kind == "failsafe" else mavlink.MAV_SEVERITY_INFO
                 # STATUSTEXT carries 50 characters: the short form; the log has the reason
                 self.statustext(t, f"mode {e.data['new']}" if e.kind == "mode" else e.text, sev)
@@ -407,6 +454,10 @@ class MavlinkFace:
         for key, name in COUNTER_NAMES.items():
             self._send(t, self.mav.named_value_int_encode(ms, name.encode(), self.ap.counters[key]))
         self._send(t, self.mav.named_value_int_encode(ms, b"SP_OK", self.ap.accepted))
+        if self.rx.signing.secret_key is not None:
+            sc = self.signing_counters()
+            self._send(t, self.mav.named_value_int_encode(ms, b"REJ_NOSIG", sc["unsigned_rejected"]))
+            self._send(t, self.mav.named_value_int_encode(ms, b"REJ_BADSIG", sc["bad_signature"]))
         self.counters_dirty = False
 
     def _can_send_once(self, mid: int) -> bool:
@@ -442,8 +493,9 @@ class MavlinkFace:
         v, mav = self.v, self.mav
         x = v.plant.x
         pos, vel, q, w = x[0:3], x[3:6], np.array(x[6:10]), x[10:13]
-        ms = int(t * 1000)
-        us = int(t * 1e6)
+        tb = t - v.boot_t0  # the boot clock: starts again at 0 after a (simulated) reboot
+        ms = int(tb * 1000)
+        us = int(tb * 1e6)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             r, p, y = q_to_euler_rpy(q)
             return mav.attitude_encode(ms, r, p, y, w[0], w[1], w[2])

@@ -10,6 +10,7 @@ between, like a zero-order hold on a real flight controller's output.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -18,6 +19,24 @@ from offboard.params import Config
 from sim_bridge.autopilot import Actuation, ActuatorSetpoint, Autopilot, Event, Flavour, StateIn
 from sim_bridge.closed_loop import make_plant
 from sim_bridge.dynamics import Truth
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected at simulated time ``t_s`` (``sim-vehicle --fault``).
+
+    - ``reboot``: the autopilot restarts in the air: its boot clock (the timestamps it
+      sends) starts again from 0, the mode resets to HOLD/LOITER with the position held
+      where it is, setpoints are forgotten. It stays armed (an in-air restart; a real one
+      would drop the vehicle, which shows nothing about the controller).
+    - ``motor``: rotor ``rotor`` (0..3, PX4 order) can reach only ``scale`` times its maximum
+      speed from then on (thrust scales with speed squared).
+    """
+
+    kind: str  # "reboot" | "motor"
+    t_s: float
+    rotor: int = 0
+    scale: float = 1.0
 
 
 class SimVehicle:
@@ -33,11 +52,33 @@ class SimVehicle:
         self.acc_ned_m_s2 = np.zeros(3)
         self._applied_actuator: Optional[ActuatorSetpoint] = None
         self.events: list[Event] = []
+        self.faults: list[Fault] = []
+        self.boot_t0 = 0.0  # simulated time of the last (re)boot: timestamps count from here
+        self.rotor_scale = np.ones(4)
 
     @property
     def t(self) -> float:
-        """Simulated time since boot [s] (k * dt, free of float drift)."""
+        """Simulated time since the process started [s] (k * dt, free of float drift)."""
         return self.k * self.dt
+
+    @property
+    def t_boot(self) -> float:
+        """Simulated time since the autopilot last booted [s]: what its timestamps carry."""
+        return self.t - self.boot_t0
+
+    def _apply_faults(self) -> None:
+        due = [f for f in self.faults if f.t_s <= self.t]
+        if not due:
+            return
+        self.faults = [f for f in self.faults if f.t_s > self.t]
+        for f in due:
+            if f.kind == "reboot":
+                self.boot_t0 = self.t
+                self.ap.reboot(self.t, self.state_in())
+            elif f.kind == "motor":
+                self.rotor_scale[f.rotor] = f.scale
+                self.events.append(Event(self.t, "fault", f"rotor {f.rotor} limited to {f.scale:g} of its max speed",
+                                         {"rotor": f.rotor, "scale": f.scale}))
 
     def truth(self) -> Truth:
         return self.plant.truth()
@@ -49,11 +90,16 @@ class SimVehicle:
 
     def step(self) -> None:
         """One physics step; the autopilot first when its tick is due."""
+        if self.faults:
+            self._apply_faults()
         if self.k % self.div == 0:
             act = self.ap.update(self.state_in(), self.dt * self.div)
             self.actuation = act
             if act.rotor_cmd_rad_s is not None:
-                self.plant.set_input(act.rotor_cmd_rad_s)
+                cmd = act.rotor_cmd_rad_s
+                if (self.rotor_scale < 1.0).any():  # a weakened rotor: its speed is capped
+                    cmd = np.minimum(cmd, self.rotor_scale * self.cfg.vehicle.rotor_speed_max_rad_s)
+                self.plant.set_input(cmd)
             else:
                 self.plant.set_input((act.thrust_n, *act.torque_frd_nm))
             sp = self.ap.actuator_sp

@@ -15,7 +15,7 @@ Steps 7 to 9 and 11, with the corrections of design/CONTROL.md (inner loop). Pur
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,17 +61,17 @@ def attitude_error(q_wxyz: np.ndarray, q_d_wxyz: np.ndarray) -> np.ndarray:
     return -q_e if q_e[0] < 0.0 else q_e
 
 
-@dataclass(frozen=True)
-class AttitudeOutput:
+class AttitudeOutput(NamedTuple):  # a NamedTuple: built every cycle, cheap
     torque_frd_nm: np.ndarray
     rate_cmd_frd_rad_s: np.ndarray  # w on the sliding manifold: R_e^T w_d + w_e*
     e0: float
     e: np.ndarray
-    w_e: np.ndarray
+    w_e: tuple  # floats
     s: np.ndarray
     K_hat: np.ndarray
     K_hat_clamped: bool
     torque_clamped: bool
+    finite: bool = True  # torque and rate command are finite
 
 
 def _delta1(x: float, r: float, eps: float, smooth: bool, l1: float, l2: float) -> tuple[float, float]:
@@ -147,8 +147,8 @@ class AFTSMC:
     def update(self, q_wxyz, rate_frd_rad_s, q_d_wxyz, w_d, w_d_dot, dt_s: float) -> AttitudeOutput:
         g = self.g
         Jx, Jy, Jz = self.J
-        qw, qx, qy, qz = (float(a) for a in q_wxyz)
-        dw, dx, dy, dz = (float(a) for a in q_d_wxyz)
+        qw, qx, qy, qz = q_wxyz.tolist() if isinstance(q_wxyz, np.ndarray) else q_wxyz
+        dw, dx, dy, dz = q_d_wxyz.tolist() if isinstance(q_d_wxyz, np.ndarray) else q_d_wxyz
         # q_e = q_d^* (x) q (eq. 25, 28); shortest rotation
         e0 = dw * qw + dx * qx + dy * qy + dz * qz
         ex = dw * qx - dx * qw - dy * qz + dz * qy
@@ -157,9 +157,11 @@ class AFTSMC:
         if e0 < 0.0:
             e0, ex, ey, ez = -e0, -ex, -ey, -ez
         e = (ex, ey, ez)
-        w = (float(rate_frd_rad_s[0]), float(rate_frd_rad_s[1]), float(rate_frd_rad_s[2]))
-        wdb = _rot_inv(e0, ex, ey, ez, [float(a) for a in w_d])  # R_e^T w_d, R_e = R_d^T R (D2)
-        wddb = _rot_inv(e0, ex, ey, ez, [float(a) for a in w_d_dot])  # R_e^T w_d_dot
+        w = rate_frd_rad_s.tolist() if isinstance(rate_frd_rad_s, np.ndarray) else rate_frd_rad_s
+        if isinstance(w_d, np.ndarray):
+            w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
+        wdb = _rot_inv(e0, ex, ey, ez, w_d)  # R_e^T w_d, R_e = R_d^T R (D2)
+        wddb = _rot_inv(e0, ex, ey, ez, w_d_dot)  # R_e^T w_d_dot
         we = (w[0] - wdb[0], w[1] - wdb[1], w[2] - wdb[2])  # D2
         e0_dot = -0.5 * (ex * we[0] + ey * we[1] + ez * we[2])  # D3
         exw = _cross(e, we)
@@ -178,15 +180,27 @@ class AFTSMC:
              a * we[1] + cw[1] + g1 * ey + g2 * D1,
              a * we[2] + cw[2] + g1z * ez + g2z * D2)
         K = self.K_hat
-        kind, phi = g.switch, g.phi
+        if g.switch == "tanh":  # D7 (the common case inline; sw1 handles the others)
+            k_phi = 1.0 / g.phi
+            sw = (math.tanh(s[0] * k_phi), math.tanh(s[1] * k_phi), math.tanh(s[2] * k_phi))
+        else:
+            sw = (_sw1(s[0], g.switch, g.phi), _sw1(s[1], g.switch, g.phi), _sw1(s[2], g.switch, g.phi))
         edw = _cross(e_dot, we)
         mu1 = g.mu1
         rhs = (
-            -0.5 * (e0_dot * we[0] + edw[0]) - (g1 + g2 * dD0) * e_dot[0] - mu1 * s[0] - K[0] * _sw1(s[0], kind, phi),
-            -0.5 * (e0_dot * we[1] + edw[1]) - (g1 + g2 * dD1) * e_dot[1] - mu1 * s[1] - K[1] * _sw1(s[1], kind, phi),
-            -0.5 * (e0_dot * we[2] + edw[2]) - (g1z + g2z * dD2) * e_dot[2] - mu1 * s[2] - K[2] * _sw1(s[2], kind, phi),
+            -0.5 * (e0_dot * we[0] + edw[0]) - (g1 + g2 * dD0) * e_dot[0] - mu1 * s[0] - K[0] * sw[0],
+            -0.5 * (e0_dot * we[1] + edw[1]) - (g1 + g2 * dD1) * e_dot[1] - mu1 * s[1] - K[1] * sw[1],
+            -0.5 * (e0_dot * we[2] + edw[2]) - (g1z + g2z * dD2) * e_dot[2] - mu1 * s[2] - K[2] * sw[2],
         )
-        wed = solve_M(a, c, rhs)
+        # M^-1 b in closed form (see solve_M), shared by the two solves below
+        cx, cy, cz = c
+        aa = a * a
+        kM = 1.0 / (a * (aa + cx * cx + cy * cy + cz * cz))
+        bx, by, bz = rhs
+        cb = cx * bx + cy * by + cz * bz
+        wed = (kM * (aa * bx + cb * cx - a * (cy * bz - cz * by)),
+               kM * (aa * by + cb * cy - a * (cz * bx - cx * bz)),
+               kM * (aa * bz + cb * cz - a * (cx * by - cy * bx)))
         wJw = _cross(w, (Jx * w[0], Jy * w[1], Jz * w[2]))
         wxd = _cross(we, wdb)
         tau = [wJw[0] + Jx * (-wxd[0] + wddb[0] + wed[0]),  # D4
@@ -199,7 +213,11 @@ class AFTSMC:
                     tau[i] = math.copysign(self.tau_max[i], tau[i])
                     torque_clamped = True
         # rates output: the rate that puts the state on the manifold s = 0
-        ws = solve_M(a, c, (g1 * ex + g2 * D0, g1 * ey + g2 * D1, g1z * ez + g2z * D2))
+        bx, by, bz = g1 * ex + g2 * D0, g1 * ey + g2 * D1, g1z * ez + g2z * D2
+        cb = cx * bx + cy * by + cz * bz
+        ws = (kM * (aa * bx + cb * cx - a * (cy * bz - cz * by)),
+              kM * (aa * by + cb * cy - a * (cz * bx - cx * bz)),
+              kM * (aa * bz + cb * cz - a * (cx * by - cy * bx)))
         rate_cmd = (wdb[0] - ws[0], wdb[1] - ws[1], wdb[2] - ws[2])
         # adaptation (eq. ad1): every K_hat_i grows with ||s||; D8 dead zone and clamp
         ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
@@ -211,5 +229,6 @@ class AFTSMC:
                 if k > g.K_max:
                     k, K_clamped = g.K_max, True
                 K[i] = k
-        return AttitudeOutput(np.array(tau), np.array(rate_cmd), e0, np.array(e), np.array(we), np.array(s),
-                              np.array(K), K_clamped, torque_clamped)
+        finite = math.isfinite(tau[0] + tau[1] + tau[2] + rate_cmd[0] + rate_cmd[1] + rate_cmd[2])
+        return AttitudeOutput(np.array(tau), np.array(rate_cmd), e0, np.array(e), we, np.array(s),
+                              np.array(K), K_clamped, torque_clamped, finite)

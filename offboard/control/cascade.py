@@ -54,31 +54,34 @@ class DesiredRateFilter:
             self._dt = h
         return self._phi
 
-    def update(self, q_d, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        qd_in = q_d.tolist()
+    def update(self, q_d, dt_s: float) -> tuple[tuple, tuple]:
+        """(w_d, w_d_dot) as tuples of floats [rad/s, rad/s^2], body frame of q_d."""
+        qd_in = q_d.tolist() if isinstance(q_d, np.ndarray) else list(q_d)
         if self.q is None:
             self.q = qd_in
             self.u_prev = qd_in
-            return np.zeros(3), np.zeros(3)
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         q = self.q
         if qd_in[0] * q[0] + qd_in[1] * q[1] + qd_in[2] * q[2] + qd_in[3] * q[3] < 0.0:
             qd_in = [-a for a in qd_in]  # same attitude: keep the filter's hemisphere
         if dt_s <= 0.0:
-            return _rate_of(q, self.q_dot), np.zeros(3)
+            return _rate_of(q, self.q_dot), (0.0, 0.0, 0.0)
         p00, p01, p10, p11 = self._transition(dt_s)
         wn2, c = self.wn * self.wn, 2.0 * self.zeta * self.wn
         # The input ramps from the previous q_d to this one over the step (first-order hold;
         # a held input would make q_f'' a sawtooth biased by wn^2 |q_d'| dt / 2). For a ramp
         # u = u0 + v t, y = q_f - u + c v / wn^2 obeys the homogeneous equation.
-        qn, qv, qa = [0.0] * 4, [0.0] * 4, [0.0] * 4
-        for i in range(4):
-            u0, u1 = self.u_prev[i], qd_in[i]
-            v = (u1 - u0) / dt_s
-            y, yd = q[i] - u0 + c * v / wn2, self.q_dot[i] - v
+        k_v = c / wn2
+        inv_dt = 1.0 / dt_s
+        qn, qv, qa = [], [], []
+        for qi, qdi, u0, u1 in zip(q, self.q_dot, self.u_prev, qd_in):
+            v = (u1 - u0) * inv_dt
+            y, yd = qi - u0 + k_v * v, qdi - v
             y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
-            qn[i] = y + u1 - c * v / wn2
-            qv[i] = yd + v
-            qa[i] = wn2 * (u1 - qn[i]) - c * qv[i]
+            qni, qvi = y + u1 - k_v * v, yd + v
+            qn.append(qni)
+            qv.append(qvi)
+            qa.append(wn2 * (u1 - qni) - c * qvi)
         self.q, self.q_dot, self.u_prev = qn, qv, qd_in
         return _rate_of(qn, qv), _rate_of(qn, qa)
 
@@ -88,9 +91,9 @@ def _rate_of(q, q_dot) -> np.ndarray:
     w, x, y, z = q
     a, b, c, d = q_dot
     k = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array([k * (w * b - x * a - y * d + z * c),
-                     k * (w * c + x * d - y * a - z * b),
-                     k * (w * d - x * c + y * b - z * a)])
+    return (k * (w * b - x * a - y * d + z * c),
+            k * (w * c + x * d - y * a - z * b),
+            k * (w * d - x * c + y * b - z * a))
 
 
 def flat_rates(mass_kg: float, force_ned_n: np.ndarray, ref: Reference, yaw_rad: float,
@@ -100,6 +103,8 @@ def flat_rates(mass_kg: float, force_ned_n: np.ndarray, ref: Reference, yaw_rad:
     central differences in tau (exact to O(h^2) for the feed-forward part)."""
     jerk = ref.jerk_ned_m_s3 if ref.jerk_ned_m_s3 is not None else np.zeros(3)
     snap = ref.snap_ned_m_s4 if ref.snap_ned_m_s4 is not None else np.zeros(3)
+
+    force_ned_n = np.asarray(force_ned_n, dtype=float)
 
     def qd_at(t: float) -> np.ndarray:
         f = force_ned_n - mass_kg * (jerk * t + 0.5 * snap * t * t)
@@ -136,10 +141,14 @@ class Cascade:
         self.last: ControlOutput | None = None
 
     def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
-        if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(
-                float(ref.pos_ned_m.sum() + ref.vel_ned_m_s.sum() + ref.acc_ned_m_s2.sum()))):
+        # Inputs as Python floats once; a sum is finite only if every term is.
+        p, v = state.pos_ned_m.tolist(), state.vel_ned_m_s.tolist()
+        q, w = state.q_wxyz.tolist(), state.rate_frd_rad_s.tolist()
+        pd, vd, ad = ref.pos_ned_m.tolist(), ref.vel_ned_m_s.tolist(), ref.acc_ned_m_s2.tolist()
+        if not (math.isfinite(state.t_s + dt_s + sum(p) + sum(v) + sum(q) + sum(w) + sum(pd) + sum(vd) + sum(ad))
+                and dt_s >= 0.0):
             return self._invalid()
-        pos = self.position.update(state.pos_ned_m, state.vel_ned_m_s, state.q_wxyz, ref, dt_s)
+        pos = self.position.update_floats(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s)
         mode = self.cfg.attitude.rate_ff
         if mode == "filter":
             w_d, w_d_dot = self.rate_filter.update(pos.q_d_wxyz, dt_s)
@@ -147,10 +156,12 @@ class Cascade:
             yaw = ref.yaw_rad if self.cfg.position.yaw_deg is None else math.radians(self.cfg.position.yaw_deg)
             w_d, w_d_dot = flat_rates(self.position.mass_kg, pos.force_ned_n, ref, yaw)
         else:
-            w_d, w_d_dot = np.zeros(3), np.zeros(3)
-        att = self.attitude.update(state.q_wxyz, state.rate_frd_rad_s, pos.q_d_wxyz, w_d, w_d_dot, dt_s)
+            w_d, w_d_dot = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        att = self.attitude.update(q, w, pos.q_d_wxyz, w_d, w_d_dot, dt_s)
+        if not (att.finite and math.isfinite(pos.thrust_n)):
+            return self._invalid()
         out = ControlOutput(
-            valid=math.isfinite(pos.thrust_n + float(att.torque_frd_nm.sum() + att.rate_cmd_frd_rad_s.sum())),
+            valid=True,
             thrust_n=pos.thrust_n,
             thrust_norm=self.curve.to_norm(pos.thrust_n),
             torque_frd_nm=att.torque_frd_nm,
@@ -164,12 +175,10 @@ class Cascade:
             K_hat=att.K_hat,
             n_hat=pos.n_hat,
             d_hat=pos.d_hat,
-            w_d_frd_rad_s=w_d,
+            w_d_frd_rad_s=np.array(w_d),
             limits=Limits(pos.tilt_clamped, pos.thrust_clamped, pos.n_hat_clamped, att.K_hat_clamped,
                           pos.bias_clamped, att.torque_clamped),
         )
-        if not out.valid:
-            return self._invalid()
         self.last = out
         return out
 

@@ -14,7 +14,7 @@ then f = m (g e3 - U), F = |f|, b3 = f / F (D1) and q_d from b3 and the yaw (D1,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,13 +43,12 @@ def attitude_from_b3_yaw(b3: np.ndarray, yaw_rad: float) -> np.ndarray:
     return np.array([ch * t0, ch * t1 - sh * t2, ch * t2 + sh * t1, sh * t0])
 
 
-@dataclass(frozen=True)
-class PositionOutput:
+class PositionOutput(NamedTuple):  # a NamedTuple: built every cycle, cheap
     thrust_n: float
-    b3_ned: np.ndarray  # desired body z axis in NED (unit)
+    b3_ned: tuple  # desired body z axis in NED (unit), floats
     q_d_wxyz: np.ndarray
-    U_ned_m_s2: np.ndarray  # desired acceleration
-    force_ned_n: np.ndarray  # f = m (g e3 - U) before limits
+    U_ned_m_s2: tuple  # desired acceleration, floats
+    force_ned_n: tuple  # f = m (g e3 - U) before limits, floats
     e_pos_ned_m: np.ndarray
     e_vel_ned_m_s: np.ndarray
     n_hat: np.ndarray
@@ -81,18 +80,24 @@ class AdaptiveBackstepping:
         self.d_hat = [0.0, 0.0, 0.0]
 
     def update(self, pos_ned_m, vel_ned_m_s, q_wxyz, ref, dt_s: float) -> PositionOutput:
-        """One step; Python floats per axis (faster than numpy for 3-vectors in CPython)."""
+        """One step from arrays (NED position, velocity, q, a Reference)."""
+        return self.update_floats(list(map(float, pos_ned_m)), list(map(float, vel_ned_m_s)),
+                                  list(map(float, q_wxyz)), ref.pos_ned_m.tolist(), ref.vel_ned_m_s.tolist(),
+                                  ref.acc_ned_m_s2.tolist(), ref.yaw_rad, dt_s)
+
+    def update_floats(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float) -> PositionOutput:
+        """One step on Python floats per axis (faster than numpy for 3-vectors in CPython)."""
         g = self.g
         paper = g.law == "paper"
         bias = g.bias_enabled
         dz = g.dead_zone_m_s
-        p, v = pos_ned_m.tolist(), vel_ned_m_s.tolist()
-        pd, vd, ad = ref.pos_ned_m.tolist(), ref.vel_ned_m_s.tolist(), ref.acc_ned_m_s2.tolist()
         n_hat, d_hat = self.n_hat, self.d_hat
         e_p, e_v, U = [0.0] * 3, [0.0] * 3, [0.0] * 3
         n_hat_clamped = False
-        for i in range(3):
-            m = self.m[i]
+        n_max = g.n_max
+        gains_m, eta = self.m, self.eta
+        for i in (0, 1, 2):
+            m = gains_m[i]
             ep = p[i] - pd[i]  # eq. 9
             ev = v[i] - (-m * ep + vd[i])  # eq. 13, 15
             if paper:
@@ -103,13 +108,14 @@ class AdaptiveBackstepping:
                 u -= d_hat[i]  # D11
             e_p[i], e_v[i], U[i] = ep, ev, u
             if dz <= 0.0 or abs(ev) > dz:  # eq. ad1p, explicit Euler; D8 dead zone
-                n = n_hat[i] + dt_s * self.eta[i] * ev * ev
-                if n > g.n_max:  # D8 clamp
-                    n, n_hat_clamped = g.n_max, True
+                n = n_hat[i] + dt_s * eta[i] * ev * ev
+                if n > n_max:  # D8 clamp
+                    n, n_hat_clamped = n_max, True
                 n_hat[i] = n
         bias_clamped = False
         if bias:
-            d = [d_hat[i] + dt_s * self.bias_gamma[i] * e_v[i] for i in range(3)]
+            bg = self.bias_gamma
+            d = [d_hat[0] + dt_s * bg[0] * e_v[0], d_hat[1] + dt_s * bg[1] * e_v[1], d_hat[2] + dt_s * bg[2] * e_v[2]]
             nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             if nd > g.bias_max_m_s2:  # projection onto the ball |d_hat| <= d_max
                 d = [x * (g.bias_max_m_s2 / nd) for x in d]
@@ -137,16 +143,15 @@ class AdaptiveBackstepping:
             F = f[2] / self.cos_tilt_max if f[2] > 0.0 else g.thrust_min_n
             tilt_clamped = True
         if g.thrust_projection:  # D13: only the part of f along the current body z
-            w, x, y, z = q_wxyz.tolist()
+            w, x, y, z = q_wxyz
             bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
             F = max(f[0] * bz[0] + f[1] * bz[1] + f[2] * bz[2], g.thrust_projection_min_frac * F)
         if F < g.thrust_min_n:
             F, thrust_clamped = g.thrust_min_n, True
         elif F > self.thrust_max_n:
             F, thrust_clamped = self.thrust_max_n, True
-        yaw = ref.yaw_rad if self.yaw_override is None else self.yaw_override
-        b3a = np.array(b3)
-        q_d = attitude_from_b3_yaw(b3a, yaw)
-        return PositionOutput(F, b3a, q_d, np.array(U), np.array(f), np.array(e_p), np.array(e_v),
+        yaw = yaw_ref_rad if self.yaw_override is None else self.yaw_override
+        q_d = attitude_from_b3_yaw(b3, yaw)
+        return PositionOutput(F, b3, q_d, tuple(U), f, np.array(e_p), np.array(e_v),
                               np.array(n_hat), np.array(self.d_hat), tilt_clamped, thrust_clamped,
                               n_hat_clamped, bias_clamped)

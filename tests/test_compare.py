@@ -1,0 +1,133 @@
+"""`offboard compare`: the scenario file, the table, failures, Monte Carlo, CLI errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from offboard import compare as cmp
+from offboard.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "config" / "scenarios.yaml"
+
+
+def test_scenario_file_has_every_scenario_of_the_issue():
+    sset = cmp.load_scenarios(SCENARIOS)
+    names = [s.name for s in sset.scenarios]
+    for n in ("paper", "offset_3m", "attitude_178deg", "figure8_aggressive", "flip_pitch_yaw", "force_3n",
+              "mass_inertia_130", "rotor_saturation", "wind_gusts", "noise_delay_10ms", "rate_50hz", "rate_100hz",
+              "rate_250hz"):
+        assert n in names
+    by = {s.name: s for s in sset.scenarios}
+    for n in ("paper", "offset_3m", "force_3n", "mass_inertia_130"):
+        assert by[n].duration_s == 60.0  # the Done-means scenarios keep the paper's length
+
+
+def test_flip_euler_fails_and_quaternion_cascade_does_not():
+    # The issue's first Done-means item, from compare's own output.
+    sset = cmp.load_scenarios(SCENARIOS)
+    res = cmp.compare(sset, ["abc_aftsmc", "euler_ftsmc"], jobs=1, only=["flip_pitch_yaw"])
+    rows = {r["controller"]: r for r in res["rows"]}
+    assert rows["euler_ftsmc"]["failure"] in ("nan", "divergence")
+    assert rows["abc_aftsmc"]["failure"] is None
+    assert rows["abc_aftsmc"]["att_err_max_deg"] < 5.0  # after the flip (t > 4 s)
+    assert rows["euler_ftsmc"]["att_err_max_deg"] is None or rows["euler_ftsmc"]["att_err_max_deg"] > 30.0
+    table = cmp.markdown_table(res)
+    assert "| flip_pitch_yaw | euler_ftsmc |" in table and "divergence" in table
+
+
+@pytest.mark.slow
+def test_cli_table_has_every_scenario_controller_cell(tmp_path, capsys):
+    rc = main(["compare", "--duration", "0.3", "--json", "--no-progress", "--out", str(tmp_path)])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    sset = cmp.load_scenarios(SCENARIOS)
+    cells = {(r["scenario"], r["controller"]) for r in out["rows"]}
+    assert cells == {(s.name, c) for s in sset.scenarios for c in cmp.CONTROLLERS}
+    md = (tmp_path / "compare.md").read_text()
+    for s in sset.scenarios:
+        for c in cmp.CONTROLLERS:
+            assert f"| {s.name} | {c} |" in md
+    assert set(out["summary"]) == {s.name for s in sset.scenarios}
+    assert json.loads((tmp_path / "compare.json").read_text())["rows"][0]["scenario"]
+    pytest.importorskip("matplotlib")
+    assert len(list(tmp_path.glob("compare_*.png"))) == len(sset.scenarios)
+
+
+def test_monte_carlo_stats_and_progress(capsys):
+    sset = cmp.load_scenarios(SCENARIOS)
+    bar = cmp.progress_bar(label="mc")
+    mc = cmp.monte_carlo(sset, 2, ["abc_aftsmc", "geometric"], "paper", duration_s=2.0, seed=1, jobs=1, progress=bar)
+    assert set(mc["stats"]) == {"abc_aftsmc", "geometric"}
+    for s in mc["stats"].values():
+        assert s["runs"] == 2 and 0.0 <= s["success_rate"] <= 1.0
+        assert s["rmse_p50_m"] <= s["rmse_p90_m"] <= s["rmse_max_m"]
+    # the same draws for every controller of a run, different between runs
+    r0 = [r for r in mc["rows"] if r["run"] == 0]
+    assert len(r0) == 2
+    err = capsys.readouterr().err
+    assert "mc [" in err and "4/4" in err
+    again = cmp.monte_carlo(sset, 2, ["abc_aftsmc"], "paper", duration_s=2.0, seed=1, jobs=1)
+    assert [r["pos_rmse_settled_m"] for r in again["rows"]] == [r["pos_rmse_settled_m"] for r in mc["rows"]
+                                                                if r["controller"] == "abc_aftsmc"]
+
+
+BAD = {
+    "unknown top key": ("base: {base}\nfoo: 1\nscenarios: [{name: a, set: []}]\n", "foo: unknown key"),
+    "bad override": ("base: {base}\nscenarios: [{name: a, set: ['sim.nope=1']}]\n", "scenarios[0] (a)"),
+    "bad value": ("base: {base}\nscenarios: [{name: a, set: ['sim.delay_s=-1']}]\n", "sim.delay_s"),
+    "duplicate": ("base: {base}\nscenarios: [{name: a}, {name: a}]\n", "appears twice"),
+    "no scenarios": ("base: {base}\n", "scenarios: must be a non-empty list"),
+    "not yaml": ("base: [\n", "not valid YAML"),
+    "missing base": ("base: nothere.yaml\nscenarios: [{name: a}]\n", "does not exist"),
+    "bad duration": ("base: {base}\nscenarios: [{name: a, duration_s: -3}]\n", "duration_s"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenarios_file_is_one_line_exit_2(case, tmp_path, capsys):
+    text, needle = BAD[case]
+    f = tmp_path / "scenarios.yaml"
+    f.write_text(text.replace("{base}", str(ROOT / "config" / "default.yaml")))
+    rc = main(["compare", "--scenarios", str(f), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("offboard: error: ")
+    assert str(f) in err and needle in err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--controllers", "abc_aftsmc,lqr"], "--controllers: unknown lqr"),
+    (["--only", "nosuch"], "--only: unknown scenario nosuch"),
+    (["--duration", "-1"], "--duration"),
+    (["--scenarios", "/nonexistent/s.yaml"], "cannot read"),
+])
+def test_cli_user_mistakes_are_one_line_exit_2(argv, needle, capsys):
+    rc = main(["compare", "--no-progress", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and needle in err
+
+
+def test_failure_classes_crash_and_ok():
+    # T/W 1.4 from 5.7 m away: the PX4 cascade tilts to 45 deg at full thrust and hits the
+    # ground 1 m below within 3 s at more than 2 m/s; ours on the nominal vehicle does not.
+    th = (5.0, 30.0, 2.0, 0.1, 5.0)
+    base = str(ROOT / "config" / "default.yaml")
+    crash = cmp.run_task(cmp.Task("t", "px4_cascade", base, ("sim.initial.pos_ned_m=[0, 0, -1]",
+                                                           "vehicle.rotor_speed_max_rad_s=750"), 3.0, 0.0, th))
+    ok = cmp.run_task(cmp.Task("t", "abc_aftsmc", base, ("sim.initial.pos_ned_m=[0, 0, -1]",), 3.0, 0.0, th))
+    assert crash["failure"] == "crash" and crash["saturated_fraction"] > 0.9
+    assert ok["failure"] is None and ok["reach_time_s"] is None  # still 0.8 m away at 3 s
+
+
+def test_reach_time_is_entering_and_staying():
+    import numpy as np
+
+    t = np.arange(6.0)
+    assert cmp._stay_within(t, np.array([3.0, 0.05, 0.2, 0.05, 0.01, 0.0]), 0.1) == 3.0
+    assert cmp._stay_within(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2]), 0.1) is None
+    assert cmp._stay_within(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.nan]), 0.1) is None
+    assert cmp._stay_within(t, np.zeros(6), 0.1) == 0.0

@@ -1,0 +1,148 @@
+"""Fault scenarios over real UDP (offboard.faults): vehicle and controller as subprocesses,
+the lossy relay between them; each asserts what the vehicle ends in (its own
+vehicle.jsonl) and how fast (HEARTBEATs tapped off the relay). Allowed end states: HOLD,
+LAND, landed and disarmed (or never armed)."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from offboard import faults as F
+
+pytestmark = pytest.mark.network
+
+
+def _allowed(oc: F.Outcome) -> None:
+    assert oc.allowed, f"{oc.name}: vehicle ended {oc.end_state!r} (armed {oc.end_armed}, mode {oc.end_mode})"
+    assert oc.vehicle_end, "the vehicle did not log its end (killed?)"
+    for _, mode, _ in oc.vehicle_modes:
+        assert mode in ("HOLD", "OFFBOARD", "LAND", "TAKEOFF", "POSCTL"), oc.vehicle_modes
+
+
+SINGLE = {  # longest first; two at a time (four processes on this 2-core machine)
+    "cut_5s": lambda d: F.cut(5.0, workdir=d),
+    "loss_30": lambda d: F.lossy(workdir=d),
+    "cut_0.5s": lambda d: F.cut(0.5, stale_after_s=0.8, workdir=d),
+    "motor": lambda d: F.motor(workdir=d),
+    "telemetry_corrupt": lambda d: F.corrupt_telemetry(workdir=d),
+    "reboot": lambda d: F.reboot(workdir=d),
+    "second_vehicle": lambda d: F.second_vehicle(workdir=d),
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("faults")
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        futs = {k: ex.submit(f, base / k) for k, f in SINGLE.items()}
+    return {k: (f.exception() or f.result()) for k, f in futs.items()}
+
+
+def _get(runs, name) -> F.Outcome:
+    oc = runs[name]
+    if isinstance(oc, BaseException):
+        raise oc
+    return oc
+
+
+def test_cut_of_half_a_second_the_flight_continues(runs):
+    """COM_OF_LOSS_T (1 s) > 0.5 s: the vehicle stays in OFFBOARD; with safety.stale_after_s
+    0.8 s the controller rides the gap out and finishes the mission (the default 0.3 s would
+    fail safe to LAND, also an allowed end)."""
+    oc = _get(runs, 'cut_0.5s')
+    _allowed(oc)
+    assert oc.controller_rc == 0 and oc.exit_reason == "landed", oc.exit_reason
+    assert oc.relay["up"]["cut"] > 50 and oc.relay["down"]["cut"] > 20
+    assert oc.end_state == "disarmed" and oc.end_on_ground
+    i_off = [m for _, m, _ in oc.vehicle_modes].index("OFFBOARD")
+    assert [m for _, m, _ in oc.vehicle_modes[i_off + 1:]][:1] == ["LAND"], oc.vehicle_modes  # no failsafe HOLD
+    assert oc.fig["pos_rmse_settled_m"] < 0.05
+
+
+def test_cut_of_five_seconds_vehicle_holds_and_controller_fails_safe(runs):
+    oc = _get(runs, 'cut_5s')
+    _allowed(oc)
+    assert oc.controller_rc == 1 and oc.exit_reason.startswith("telemetry stale"), oc.exit_reason
+    hold = oc.first_mode_after_fault("HOLD")
+    assert hold is not None and hold <= F.COM_OF_LOSS_T + F.HEARTBEAT_S + 0.3, oc.modes
+    fs = [m for m in oc.vehicle_modes if m[1] == "HOLD" and "COM_OF_LOSS_T" in m[2]]
+    assert fs, oc.vehicle_modes
+
+
+def test_thirty_percent_loss_with_duplicates_and_reordering(runs):
+    """The flight completes; the bound: 30 % loss at 100 Hz telemetry and setpoints leaves
+    ~70 Hz of fresh states, duplicates and swapped frames are dropped as out of order, and
+    the controller's dt follows the vehicle's timestamps, so the hover error grows only by
+    the extra sample delay (tens of ms at most, against a position loop of ~1 rad/s):
+    well under 5 cm, ten times the loss-free figure (~5 mm)."""
+    oc = _get(runs, 'loss_30')
+    _allowed(oc)
+    assert oc.controller_rc == 0 and oc.exit_reason == "landed", oc.exit_reason
+    up, down = oc.relay["up"], oc.relay["down"]
+    assert 0.25 < (up["dropped"] + down["dropped"]) / (up["received"] + down["received"]) < 0.35
+    assert up["duplicated"] > 100 and up["reordered"] > 100
+    assert oc.fig["loop"]["telemetry"]["out_of_order"] > 0
+    assert oc.fig["pos_rmse_settled_m"] < 0.05
+
+
+def test_corrupted_telemetry_is_rejected_and_the_flight_continues(runs):
+    oc = _get(runs, 'telemetry_corrupt')
+    _allowed(oc)
+    assert oc.controller_rc == 0 and oc.exit_reason == "landed", oc.exit_reason
+    tel = oc.fig["loop"]["telemetry"]
+    inj = oc.extra["injected"]
+    assert min(inj.values()) > 5
+    # every corrupted frame was rejected (loopback loses none; the relay's own drop is 0)
+    assert tel["non_finite"] >= inj["nan"] and tel["bad_quaternion"] >= inj["qnorm"]
+    assert tel["out_of_order"] >= inj["backwards"] and tel["reboots"] == 0
+    assert oc.fig["pos_rmse_settled_m"] < 0.05 and not oc.fig["nan"]
+
+
+def test_second_vehicle_with_the_same_sysid_makes_the_controller_fail_safe(runs):
+    oc = _get(runs, 'second_vehicle')
+    _allowed(oc)
+    assert oc.controller_rc == 1 and "second source" in oc.exit_reason, oc.exit_reason
+    assert oc.fig["loop"]["second_source"] > 0
+    assert "vehicle in LAND" in oc.exit_reason  # the failsafe went to the first vehicle, not the impostor
+    assert not oc.extra["second_armed"]
+
+
+def test_vehicle_reboot_in_flight_is_detected_and_the_controller_lands(runs):
+    """Documented choice: a reboot ends the mission (fail safe to LAND), it is not re-run."""
+    oc = _get(runs, 'reboot')
+    _allowed(oc)
+    assert oc.controller_rc == 1 and "rebooted" in oc.exit_reason, oc.exit_reason
+    assert oc.fig["loop"]["telemetry"]["reboots"] >= 1
+    assert oc.extra["detect_s"] is not None and oc.extra["detect_s"] < 0.5
+    assert "vehicle in LAND" in oc.exit_reason and oc.end_state in ("LAND", "disarmed")
+
+
+def test_weak_motor_is_detected_and_the_controller_lands(runs):
+    oc = _get(runs, 'motor')
+    _allowed(oc)
+    assert oc.controller_rc == 1 and "sustained saturation" in oc.exit_reason, oc.exit_reason
+    assert "vehicle in LAND" in oc.exit_reason
+
+
+def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
+    """SIGINT when each phase is announced (two runs at a time): the controller exits 130
+    and the vehicle is in HOLD, LAND, landed and disarmed, or was never armed."""
+    def one(phase):
+        return F.sigint_at(phase, workdir=tmp_path / phase)
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        outcomes = list(ex.map(one, F.MISSION_PHASES))
+    for phase, oc in zip(F.MISSION_PHASES, outcomes):
+        _allowed(oc)
+        if phase in ("LAND", "DISARM") and not oc.fig:
+            # the signal came as the flight ended: past the loop, Ctrl-C just stops the program
+            assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
+            continue
+        assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)
+        if phase in ("WAIT_ESTIMATE", "STREAM_WARMUP", "TAKEOFF", "FLY"):  # phases that last long enough to hit
+            assert oc.phases_at_fault == phase, (phase, oc.fig.get("phases"))
+        assert oc.exit_reason.startswith("interrupted (SIGINT)"), (phase, oc.exit_reason)
+        if phase in ("TAKEOFF", "FLY"):  # in the air: it commanded LAND before exiting
+            assert "vehicle in LAND" in oc.exit_reason and oc.end_state in ("LAND", "disarmed"), oc.exit_reason
