@@ -83,7 +83,8 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
         raise _usage(str(exc)) from None
     with _Interrupt() as intr:
         try:
-            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet))
+            tlog = {"tlog_path": Path(out) / "flight.tlog"} if (out and backend == "pymavlink") else {}
+            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet), **tlog)
         except FlightSetupError as exc:
             raise _usage(str(exc)) from None
     fig = dict(res.figures)
@@ -101,6 +102,8 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
         fig.update(extra)
     if out:
         fig["files"] = write_outputs(res, Path(out), title)
+        if (Path(out) / "flight.tlog").exists():
+            fig["files"].append(str(Path(out) / "flight.tlog"))
         Path(out, "summary.json").write_text(json.dumps(fig, indent=2, default=float) + "\n")
     if as_json:
         print(json.dumps(fig, default=float))

@@ -67,9 +67,11 @@ _NAN4 = np.full(4, np.nan)
 
 def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         clock: Callable[[], float] = time.monotonic, interrupt: Callable[[], Optional[str]] = lambda: None,
-        log: Callable[[str], None] = lambda s: None, signing_key: Optional[bytes] = None) -> FlightResult:
+        log: Callable[[str], None] = lambda s: None, signing_key: Optional[bytes] = None,
+        tlog_path: Optional[Path] = None) -> FlightResult:
     """Fly the mission; FlightSetupError before anything was commanded, else a result.
-    ``signing_key`` (32 bytes, else ``link.key_file``): sign every frame (MAVLink 2)."""
+    ``signing_key`` (32 bytes, else ``link.key_file``): sign every frame (MAVLink 2).
+    ``tlog_path``: record every frame sent and received there (pymavlink .tlog)."""
     cfg = fcfg.base
     lp, sp, mp = fcfg.link, fcfg.safety, fcfg.mission
     output = cfg.controller.output
@@ -83,7 +85,11 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
                          signing_link_id=lp.signing_link_id, accept_unsigned=lp.accept_unsigned)
     try:
         link.open(lu)
-    except L.LinkError as exc:
+        if tlog_path is not None:
+            Path(tlog_path).parent.mkdir(parents=True, exist_ok=True)
+            link.start_tlog(tlog_path)
+    except (L.LinkError, OSError) as exc:
+        link.close()
         raise FlightSetupError(str(exc)) from None
     t_start = clock()
     try:

@@ -978,8 +978,29 @@ class MavlinkLink:
         self._last_hb_tx = None
         self._tick_heartbeat(self._t_open)
 
+    def start_tlog(self, path) -> None:
+        """Record every frame sent and received from now on to ``path`` in pymavlink's .tlog
+        format (per frame: 8-byte big-endian wall time [us since the epoch], then the frame),
+        readable by ``mavutil.mavlink_connection(path)`` and ``mavlogdump.py``."""
+        self.stop_tlog()
+        try:
+            self._tlog = open(path, "wb")
+        except OSError as exc:
+            raise LinkError(_one_line(f"{path}: cannot write the .tlog ({exc.strerror or exc})")) from None
+
+    def stop_tlog(self) -> None:
+        tlog, self._tlog = getattr(self, "_tlog", None), None
+        if tlog is not None:
+            tlog.close()
+
+    def _tlog_write(self, frame: bytes) -> None:
+        tlog = getattr(self, "_tlog", None)
+        if tlog is not None:
+            tlog.write(struct.pack(">Q", int(self._wall_clock() * 1e6)) + frame)
+
     def close(self) -> None:
-        """Close the connection; safe to call any number of times."""
+        """Close the connection (and the .tlog); safe to call any number of times."""
+        self.stop_tlog()
         conn, self._conn = self._conn, None
         if conn is not None:
             try:
@@ -1023,6 +1044,7 @@ class MavlinkLink:
             conn.write(buf)
         except Exception as exc:
             raise LinkError(_one_line(f"send on {self._url} failed: {exc}")) from exc
+        self._tlog_write(buf)
         if self.codec.signing:  # the next frame's signing timestamp follows the wall clock
             self.codec.advance_signing_clock(signing_timestamp(self._wall_clock()))
 
@@ -1080,6 +1102,9 @@ class MavlinkLink:
             if udpin:
                 for m in msgs:
                     m._link_addr = self._last_addr  # noqa: SLF001 - where it came from, for pinning
+            if getattr(self, "_tlog", None) is not None:
+                for m in msgs:
+                    self._tlog_write(bytes(m.get_msgbuf()))
             out.extend(msgs)
         return out
 

@@ -75,6 +75,19 @@ def test_fly_whole_sequence_over_udp(vehicle):
                 "sim_s", "loop", "mode_changes"):
         assert key in fig
     assert (tmp / "fly" / "flight.csv").stat().st_size > 10000
+    # the controller's .tlog reads back with pymavlink: our setpoints and the vehicle's telemetry
+    from pymavlink import mavutil
+
+    counts: dict[str, int] = {}
+    log = mavutil.mavlink_connection(str(tmp / "fly" / "flight.tlog"))
+    try:
+        while (m := log.recv_match()) is not None:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    finally:
+        log.close()
+    assert counts.get("SET_ATTITUDE_TARGET", 0) > 300  # rates output at 100 Hz over several seconds
+    assert counts.get("ATTITUDE_QUATERNION", 0) > 300
+    assert counts.get("COMMAND_LONG", 0) >= 2 and counts.get("COMMAND_ACK", 0) >= 2  # arm, mode switch
 
 
 def _listen_mode(port: int, timeout_s: float = 5.0) -> str:
