@@ -26,6 +26,7 @@ from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
 from offboard.trajectory import make_trajectory
+from offboard.types import ControlOutput
 
 # message ids (common.xml)
 MSG_ATTITUDE_QUATERNION = 31
@@ -37,6 +38,54 @@ TRACK_PHASES = (Phase.TAKEOFF, Phase.FLY)
 
 class FlightSetupError(Exception):
     """No vehicle, bad URL, or a vehicle set up so that the flight must not start (one line)."""
+
+
+@dataclass
+class CycleCommand:
+    """What one cycle sends, the same for the pymavlink and the MAVSDK runners: while the
+    mission tracks, the cascade runs on each new vehicle state and the last command is
+    repeated between states; on the ground the idle command; every command passes the
+    safety guard, and a refusal goes to the mission at once (its FAILSAFE act is returned).
+    ``cascade`` may be replaced between cycles (a gain change over the bus)."""
+
+    cascade: Cascade
+    guard: SafetyGuard
+    vclock: VehicleClock
+    authority: tuple
+    idle_thrust: float
+    last_state_t: Optional[float] = None
+    last_cmd: Optional[Command] = None  # the last command actually sent (set by the runner)
+    last_out: Optional[ControlOutput] = None
+
+    def decide(self, act, obs, state, fresh: bool, mission: Mission):
+        """(act, cmd, out, dt, new_state) for this cycle; cmd None: send nothing."""
+        new_state = state is not None and state.t_s != self.last_state_t
+        cmd = out = None
+        dt = 0.0
+        if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
+            if new_state:
+                dt = self.vclock.step(state.t_s)
+                self.last_state_t = state.t_s
+                out = self.cascade.update(state, act.reference, dt)
+                self.last_out = out
+                raw = command_of(out, self.authority) if out.valid else _nan_command()
+            else:
+                raw = self.last_cmd
+            if raw is not None:
+                try:
+                    cmd = self.guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
+                except SafetyError as exc:
+                    act = mission.step(replace(obs, error=str(exc)))
+        elif act.setpoint == Setpoint.IDLE and fresh:
+            if new_state:
+                self.vclock.step(state.t_s)
+                self.last_state_t = state.t_s
+            cmd = idle_command(self.idle_thrust)
+        return act, cmd, out, dt, new_state
+
+    def logged_output(self, out, act):
+        """The cascade output a CSV row shows: this cycle's, else the last one while tracking."""
+        return out if out is not None else (self.last_out if act.setpoint == Setpoint.TRACK else None)
 
 
 @dataclass
@@ -228,9 +277,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
         feed(link.poll(), clock())
 
     sched = Scheduler(1.0 / cfg.controller.rate_hz, clock, sleep)
-    last_cmd: Optional[Command] = None
-    last_state_t: Optional[float] = None
-    last_out = None
+    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust)
     last_hb = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
@@ -267,7 +314,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
                 interrupt=interrupt(), error=error)
             if bus is not None:  # commands, gain changes (a new cascade), operator requests; non-blocking
-                cascade, operator = bus.poll(k, mission, cascade, state)
+                step.cascade, operator = bus.poll(k, mission, step.cascade, state)
                 obs = replace(obs, operator=operator)
             act = mission.step(obs)
             if bus is not None:
@@ -275,38 +322,13 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             if act.phase != prev_phase:
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
                 prev_phase = act.phase
-            new_state = state is not None and state.t_s != last_state_t
-            cmd = None
-            out = None
-            dt = 0.0
-            if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
-                if new_state:
-                    dt = vclock.step(state.t_s)
-                    last_state_t = state.t_s
-                    out = cascade.update(state, act.reference, dt)
-                    last_out = out
-                    raw = command_of(out, authority) if out.valid else _nan_command()
-                else:
-                    raw = last_cmd if last_cmd is not None else None
-                if raw is not None:
-                    try:
-                        cmd = guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
-                    except SafetyError as exc:
-                        # the mission sees it next cycle as an error -> FAILSAFE
-                        mission_error = str(exc)
-                        cmd = None
-                        act = mission.step(replace(obs, error=mission_error))
-                if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES:
-                    lim = out.limits
-                    sat_reason = satwatch.observe(t_cycle, bool(
-                        lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
-                        or cmd.thrust_norm >= sp.thrust_max_norm
-                        or float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m))
-            elif act.setpoint == Setpoint.IDLE and fresh:
-                if new_state:
-                    vclock.step(state.t_s)
-                    last_state_t = state.t_s
-                cmd = idle_command(mp.ground_idle_thrust)
+            act, cmd, out, dt, new_state = step.decide(act, obs, state, fresh, mission)
+            if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES:
+                lim = out.limits
+                sat_reason = satwatch.observe(t_cycle, bool(
+                    lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
+                    or cmd.thrust_norm >= sp.thrust_max_norm
+                    or float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m))
             t_tx = None
             if cmd is not None:
                 try:
@@ -319,11 +341,11 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                     if new_state and agg.attitude is not None and agg.position is not None:
                         rx = max(agg.attitude.rx_s, agg.position.rx_s)
                     stats.command_sent(rx, t_tx)
-                    last_cmd = cmd
+                    step.last_cmd = cmd
             if act.command is not None:
                 link.send(link.codec.command_long(target[0], target[1], act.command[0], act.command[1]))
             # log the cycle
-            o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
+            o = step.logged_output(out, act)
             record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
                          fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd, work_ms=(clock() - t_cycle) * 1e3,
                          latency_ms=np.nan if (t_tx is None or not new_state) else (t_tx - t_cycle) * 1e3)

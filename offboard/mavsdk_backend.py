@@ -29,7 +29,6 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from dataclasses import replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -37,14 +36,13 @@ import numpy as np
 from offboard import link as L
 from offboard import modes
 from offboard.control.cascade import Cascade
-from offboard.flight import (TRACK_PHASES, FlightResult, FlightSetupError, _figures, _nan_command, _Record,
+from offboard.flight import (TRACK_PHASES, CycleCommand, FlightResult, FlightSetupError, _figures, _Record,
                              record_cycle)
 from offboard.flight_params import FlightConfig
 from offboard.geometry import q_to_euler_rpy
 from offboard.loop import Command, LoopStats, SafetyError, SafetyGuard, StaleWatch, VehicleClock
-from offboard.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase,
-                              Setpoint)
-from offboard.outputs import command_of, idle_command, torque_authority_nm
+from offboard.mission import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase
+from offboard.outputs import torque_authority_nm
 from offboard.trajectory import make_trajectory
 from offboard.types import VehicleState
 
@@ -265,9 +263,7 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
     period = 1.0 / cfg.controller.rate_hz
     t0 = clock()
     k, missed = 0, 0
-    last_cmd: Optional[Command] = None
-    last_state_t: Optional[float] = None
-    last_out = None
+    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust)
     prev_phase = None
     result_code, reason = 1, "loop ended"
     try:
@@ -307,38 +303,16 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
             if act.phase != prev_phase:
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
                 prev_phase = act.phase
-            new_state = state is not None and state.t_s != last_state_t
-            cmd = out = None
-            dt = 0.0
-            if act.setpoint == Setpoint.TRACK and fresh and act.reference is not None:
-                if new_state:
-                    dt = vclock.step(state.t_s)
-                    last_state_t = state.t_s
-                    out = cascade.update(state, act.reference, dt)
-                    last_out = out
-                    raw = command_of(out, authority) if out.valid else _nan_command()
-                else:
-                    raw = last_cmd
-                if raw is not None:
-                    try:
-                        cmd = guard.filter(raw, in_flight=act.phase in TRACK_PHASES or act.phase == Phase.FAILSAFE)
-                    except SafetyError as exc:
-                        cmd = None
-                        act = mission.step(replace(obs, error=str(exc)))
-            elif act.setpoint == Setpoint.IDLE and fresh:
-                if new_state:
-                    vclock.step(state.t_s)
-                    last_state_t = state.t_s
-                cmd = idle_command(mp.ground_idle_thrust)
+            act, cmd, out, dt, new_state = step.decide(act, obs, state, fresh, mission)
             t_tx = None
             if cmd is not None:
                 await _send(off, output, cmd)
                 t_tx = clock()
                 stats.command_sent(tm.q_rx if new_state else None, t_tx)
-                last_cmd = cmd
+                step.last_cmd = cmd
             if act.command is not None:
                 cmds.submit(*act.command)
-            o = out if out is not None else (last_out if act.setpoint == Setpoint.TRACK else None)
+            o = step.logged_output(out, act)
             record_cycle(rec, wall=t_cycle - t_start, tick=k, act=act, state=state, new_state=bool(new_state),
                          fly0=mission.fly_epoch_vehicle_s, dt=dt, out=o, cmd=cmd,
                          work_ms=(clock() - t_cycle) * 1e3,
