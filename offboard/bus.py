@@ -21,6 +21,10 @@ Published
                       (none|alive|lost), bus {published, dropped, commands}, done, exit_reason
     ``<ns>/cmd/ack``  one per trajectory command: ok, text (what was done or why not), tick
     liveliness token ``<ns>/alive`` while the controller runs
+    with ``bus.ros2.enabled`` (``offboard.ros2``): ``nav_msgs/msg/Odometry`` in CDR at the
+                      state rate on rmw_zenoh's key ``<domain>/<ros ns>/<topic>/
+                      nav_msgs::msg::dds_::Odometry_/<type hash>`` with rmw_zenoh's attachment,
+                      and the liveliness tokens ``@ros2_lv/...`` of a node and its publisher
 
 Accepted
     ``<ns>/cmd/trajectory`` (put): ``{"type": "goto", "pos_ned_m": [n, e, d], "yaw_deg": y}``
@@ -55,6 +59,7 @@ from typing import Any, Callable, Iterable, Optional
 import zenoh
 
 from offboard import bus_protocol as P
+from offboard import ros2 as R
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 DROP = zenoh.CongestionControl.DROP
@@ -156,7 +161,11 @@ class Outbox:
                     self.errors += 1
             for key, obj in msgs:
                 try:
-                    self._pubs[key].put(dumps(obj), encoding=JSON)
+                    pub = self._pubs[key]
+                    if isinstance(pub, Ros2Odometry):
+                        pub.publish(obj)  # serialised here, on this thread
+                    else:
+                        pub.put(dumps(obj), encoding=JSON)
                     self.published += 1
                 except Exception:  # noqa: BLE001 - e.g. a session closing under us
                     self.errors += 1
@@ -167,6 +176,43 @@ class Outbox:
             self._stop = True
             self._cv.notify()
         self._thread.join(timeout_s)
+
+
+class Ros2Odometry:
+    """The vehicle state as rmw_zenoh publishes a ``nav_msgs/msg/Odometry``: a publisher on
+    the topic's key (reliable, congestion DROP: rmw_zenoh's RELIABLE / KEEP_LAST mapping), the
+    liveliness tokens of a node and of its publisher, and each sample's attachment (sequence
+    number from 1, wall-clock source timestamp, GID). :meth:`publish` runs on the Outbox's
+    worker: conversion to ENU/FLU and CDR happen there, never in the control loop."""
+
+    NODE_ID, ENTITY_ID = 0, 1
+
+    def __init__(self, session, rp, ros_namespace: str) -> None:
+        self.encode = R.OdometryEncoder(rp.frame_id, rp.child_frame_id)
+        hash_ = rp.type_hash or R.ODOMETRY_TYPE_HASH
+        self.topic = R.fully_qualified(ros_namespace, rp.topic)
+        self.key = R.topic_keyexpr(rp.domain_id, self.topic, R.ODOMETRY, hash_)
+        zid = str(session.zid())
+        self.node_token = R.node_token(rp.domain_id, zid, self.NODE_ID, ros_namespace, rp.node_name)
+        self.pub_token = R.publisher_token(rp.domain_id, zid, self.NODE_ID, self.ENTITY_ID, ros_namespace,
+                                           rp.node_name, self.topic, R.ODOMETRY, hash_, R.qos_keyexpr(depth=rp.depth))
+        self.gid = R.gid(self.pub_token)
+        self.seq = 0
+        self.declarations: list = []
+        try:
+            self._pub = session.declare_publisher(self.key, congestion_control=DROP,
+                                                  reliability=zenoh.Reliability.RELIABLE)
+            self.declarations.append(self._pub)
+            for tok in (self.node_token, self.pub_token):
+                self.declarations.append(session.liveliness().declare_token(tok))
+        except Exception:
+            _undeclare(reversed(self.declarations))
+            raise
+
+    def publish(self, state) -> None:
+        payload = self.encode(state)
+        self.seq += 1
+        self._pub.put(payload, attachment=R.attachment(self.seq, time.time_ns(), self.gid))
 
 
 def _declare_publishers(session, ns: str, names: Iterable[str]) -> dict:
@@ -222,6 +268,8 @@ class FlightBus:
         self.commands = 0
         self.traj: Optional[P.SwitchableTrajectory] = None
         self.outbox: Optional[Outbox] = None
+        self.ros2: Optional[Ros2Odometry] = None
+        ros_ns = ros2_namespace(params.ros2, self.ns) if params.ros2.enabled else None  # before opening
         self.session = open_session(params.mode, params.endpoints.connect, params.endpoints.listen,
                                     params.multicast_scouting, params.gossip)
         try:
@@ -235,12 +283,19 @@ class FlightBus:
                                                               history=True)
             self._token = s.liveliness().declare_token(f"{ns}/alive")
             self._decl += [self._traj_sub, self._gains_q, *self._op_q.values(), self._gcs_sub, self._token]
+            if params.ros2.enabled:
+                self.ros2 = Ros2Odometry(s, params.ros2, ros_ns)
+                self._decl += self.ros2.declarations
+                pubs["ros2/odom"] = self.ros2
             self.outbox = Outbox(pubs, params.queue_size)
         except (zenoh.ZError, ValueError) as exc:
             self.close()
             raise BusError(f"zenoh: namespace {namespace!r}: {_one_line(exc)}") from None
         log(f"bus: {params.mode} on {', '.join(params.endpoints.connect + params.endpoints.listen)}, "
             f"namespace {self.ns}")
+        if self.ros2 is not None:
+            log(f"bus: ROS 2 (rmw_zenoh) {R.ODOMETRY} {self.ros2.topic} on {self.ros2.key} "
+                f"({self.ros2.encode.backend} CDR)")
 
     # --- hooks ----------------------------------------------------------------------------------
 
@@ -308,6 +363,8 @@ class FlightBus:
         if state is not None and k // self._div_state != self._buckets["state"]:
             self._buckets["state"] = k // self._div_state
             ob.offer("state", P.state_message(k, t_s, state, armed, mode))
+            if self.ros2 is not None:
+                ob.offer("ros2/odom", state)  # converted and serialised on the worker
         if out is not None and k // self._div_ctrl != self._buckets["control"]:
             self._buckets["control"] = k // self._div_ctrl
             ob.offer("control", P.control_message(k, t_s, act.phase.value, out, act.reference))
@@ -425,6 +482,16 @@ class FlightBus:
         if self.session is not None:
             _close(self.session)
             self.session = None
+
+
+def ros2_namespace(rp, bus_namespace: str) -> str:
+    """``bus.ros2.namespace``, or ``/`` + the bus namespace (BusError if that is no ROS name)."""
+    ns = rp.namespace if rp.namespace is not None else "/" + bus_namespace.strip("/")
+    err = R.namespace_error(ns)
+    if err:
+        raise BusError(f"bus.ros2.namespace: unset, and the bus namespace {bus_namespace!r} {err.split(', got')[0]}"
+                       " (set bus.ros2.namespace)")
+    return ns
 
 
 def open_flight_bus(fcfg, vehicle_sysid: int, log: Callable[[str], None]) -> Optional[FlightBus]:

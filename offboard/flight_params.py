@@ -109,6 +109,34 @@ class BusEndpoints:
 
 
 @dataclass(frozen=True)
+class BusRos2Params:
+    """ROS 2 interop (``offboard.ros2``): nav_msgs/msg/Odometry on rmw_zenoh's key at
+    ``bus.state_rate_hz``, and the liveliness tokens of a node and its publisher."""
+
+    enabled: bool = False
+    domain_id: int = _f(0, ge=0, le=232)  # ROS_DOMAIN_ID
+    namespace: Optional[str] = None  # absolute ROS namespace, e.g. /v1; None: "/" + bus.namespace
+    node_name: str = "offboard"
+    topic: str = "odom"  # relative to the namespace, or absolute
+    frame_id: str = "map"  # the world frame (ENU)
+    child_frame_id: str = "base_link"  # the body frame (FLU)
+    type_hash: Optional[str] = None  # None: RIHS01 of nav_msgs/msg/Odometry; Humble: TypeHashNotSupported
+    depth: int = _f(10, ge=1)  # KEEP_LAST depth announced in the publisher's token
+
+    def __post_init__(self) -> None:
+        from offboard import ros2  # pure, no zenoh
+
+        checks = [("namespace", None if self.namespace is None else ros2.namespace_error(self.namespace)),
+                  ("node_name", ros2.node_name_error(self.node_name)), ("topic", ros2.topic_error(self.topic)),
+                  ("frame_id", ros2.frame_error(self.frame_id)),
+                  ("child_frame_id", ros2.frame_error(self.child_frame_id)),
+                  ("type_hash", None if self.type_hash is None else ros2.type_hash_error(self.type_hash))]
+        for key, err in checks:
+            if err:
+                raise ValueError(f"{key}: {err}")
+
+
+@dataclass(frozen=True)
 class BusParams:
     """The Zenoh bus (``offboard.bus``, whose docstring is the schema). Off unless enabled here or
     with ``--zenoh ENDPOINT``."""
@@ -125,6 +153,7 @@ class BusParams:
     on_ground_station_lost: Literal["continue", "hold", "land"] = "continue"
     allow_arm: bool = False  # <ns>/arm accepted (with mission.arm false: the operator arms)
     queue_size: int = _f(256, ge=1)  # outgoing messages waiting for the publisher thread
+    ros2: BusRos2Params = BusRos2Params()  # off unless bus.ros2.enabled
 
 
 @dataclass(frozen=True)
