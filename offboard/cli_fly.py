@@ -162,7 +162,8 @@ def key_overrides(args) -> list[str]:
 
 
 def cmd_fly(args) -> int:
-    fcfg = _load(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args))
+    rt_sets = [] if args.realtime is None else [f"controller.realtime_priority={args.realtime}"]
+    fcfg = _load(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets)
     _check_bus(fcfg, args.backend)
     return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
                        backend=args.backend)
@@ -234,6 +235,35 @@ def stop_vehicle(proc: subprocess.Popen) -> None:
             f.close()
 
 
+def realtime_priorities(choice: str, log) -> tuple[int, int]:
+    """``--realtime auto|off|PRIO`` of demo and fleet -> (controller, vehicle) SCHED_FIFO priorities.
+
+    ``auto`` (their default) asks for real time where this process may have it and says so
+    where it may not; ``PRIO`` asks for it (vehicle at PRIO - 10, at least 1) and fails with
+    one line if not permitted; ``off``: normal scheduling."""
+    from offboard import rt
+
+    if choice == "off":
+        return 0, 0
+    if choice == "auto":
+        if rt.permitted(rt.AUTO_CONTROLLER_PRIORITY):
+            return rt.AUTO_CONTROLLER_PRIORITY, rt.AUTO_VEHICLE_PRIORITY
+        log("note: real-time scheduling not permitted here (needs root, CAP_SYS_NICE or an rtprio limit); "
+            "loop timing depends on the machine's load (--realtime off silences this)")
+        return 0, 0
+    try:
+        prio = int(choice)
+    except ValueError:
+        prio = -1
+    if not 1 <= prio <= rt.PRIORITY_MAX:
+        raise _usage(f"--realtime {choice!r}: expected auto, off or a priority 1..{rt.PRIORITY_MAX}")
+    try:
+        rt.require(prio, "--realtime")
+    except rt.RealtimeError as exc:
+        raise _usage(str(exc)) from None
+    return prio, max(1, prio - 10)
+
+
 BACKENDS = ("pymavlink", "mavsdk")
 DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
 
@@ -251,12 +281,16 @@ def cmd_demo(args) -> int:
         overrides.append("mission.set_guid_options=true")
     fcfg = _load(args.config, overrides)
     _check_bus(fcfg, args.backend)
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, _log(args.json))
+    if ctrl_prio:
+        fcfg = _load(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
     port = free_udp_port()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out,
                           extra=(("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
-                          + (("--key-file", str(args.key_file), "--require-signing") if args.key_file else ()))
+                          + (("--key-file", str(args.key_file), "--require-signing") if args.key_file else ())
+                          + (("--realtime", str(veh_prio)) if veh_prio else ()))
     try:
         proc, info = start_vehicle(cmd)
     except (RuntimeError, OSError) as exc:
@@ -268,6 +302,12 @@ def cmd_demo(args) -> int:
                            extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend)
     finally:
         stop_vehicle(proc)
+
+
+def add_realtime_arg(p) -> None:
+    p.add_argument("--realtime", default="auto", metavar="auto|off|PRIO",
+                   help="SCHED_FIFO for the loop threads: auto (default: where permitted, controller 20, "
+                        "vehicle 10), off, or the controller's priority 1..99 (vehicle 10 below)")
 
 
 def add_subcommands(sub) -> None:
@@ -284,6 +324,8 @@ def add_subcommands(sub) -> None:
     f.add_argument("--key-file", default=None, metavar="PATH",
                    help="MAVLink 2 signing key file (64 hex digits or 32 bytes, mode 600); sign everything")
     f.add_argument("--zenoh", default=None, metavar="ENDPOINT", help="Zenoh bus on, e.g. tcp/127.0.0.1:7447")
+    f.add_argument("--realtime", type=int, default=None, metavar="PRIO",
+                   help="loop thread at Linux SCHED_FIFO priority PRIO (= --set controller.realtime_priority=PRIO)")
     f.set_defaults(func=cmd_fly)
 
     d = sub.add_parser("demo", help="start the bundled vehicle and fly the paper's trajectory over UDP")
@@ -298,4 +340,5 @@ def add_subcommands(sub) -> None:
                    help="MAVLink 2 signing key file; the bundled vehicle then requires signing")
     d.add_argument("--zenoh", default=None, metavar="ENDPOINT",
                    help="Zenoh bus on for the controller and the vehicle's ground truth")
+    add_realtime_arg(d)
     d.set_defaults(func=cmd_demo)

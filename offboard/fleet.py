@@ -49,9 +49,12 @@ def trajectory_sets(kind: str, east_m: float) -> list[str]:
 
 
 def controller_command(i: int, udp_port: int, endpoint: str, config: str, east_m: float, kind: str,
-                       duration_s: float, out_dir: Path, user_sets: list[str], autopilot: str = "px4") -> list[str]:
+                       duration_s: float, out_dir: Path, user_sets: list[str], autopilot: str = "px4",
+                       realtime_priority: int = 0) -> list[str]:
     cmd = [sys.executable, "-m", "offboard", "fly", "--url", f"udpin://127.0.0.1:{udp_port}", "--config", config,
            "--zenoh", endpoint, "--json", "--out", str(out_dir), "--duration", f"{duration_s:g}"]
+    if realtime_priority:
+        cmd += ["--realtime", str(realtime_priority)]
     sets = [f"bus.namespace=fleet/v{i}", "controller.rate_hz=100", *trajectory_sets(kind, east_m)]
     if autopilot == "ardupilot":  # the bundled ArduPilot ships with GUID_OPTIONS bit 3 clear
         sets.append("mission.set_guid_options=true")
@@ -62,7 +65,7 @@ def controller_command(i: int, udp_port: int, endpoint: str, config: str, east_m
 
 def cmd_fleet(args) -> int:
     from offboard.cli import _resolve_config
-    from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+    from offboard.cli_fly import free_udp_port, realtime_priorities, start_vehicle, stop_vehicle, vehicle_command
 
     if not 1 <= args.vehicles <= 16:
         raise _usage(f"--vehicles {args.vehicles}: must be in 1..16")
@@ -78,6 +81,7 @@ def cmd_fleet(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     log = (lambda s: None) if args.json else (lambda s: print(f"fleet: {s}", file=sys.stderr, flush=True))
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
     try:
         router = open_router([endpoint])
     except BusError as exc:
@@ -98,12 +102,13 @@ def cmd_fleet(args) -> int:
             vdir.mkdir(parents=True, exist_ok=True)
             vcmd = vehicle_command(port, args.autopilot, config, vdir,
                                    extra=("--sysid", str(i), "--zenoh", endpoint,
-                                          "--set", f"sim.initial.pos_ned_m=[0,{east:g},0]"))
+                                          "--set", f"sim.initial.pos_ned_m=[0,{east:g},0]")
+                                   + (("--realtime", str(veh_prio)) if veh_prio else ()))
             proc, info = start_vehicle(vcmd)
             vehicles.append(proc)
             log(f"vehicle {i}: sysid {i}, udp {port}, truth on sim/{i}")
             ccmd = controller_command(i, port, endpoint, config, east, args.trajectory, args.duration, vdir,
-                                      args.overrides, args.autopilot)
+                                      args.overrides, args.autopilot, ctrl_prio)
             err = open(vdir / "offboard.log", "w", encoding="utf-8")
             ctrls.append((i, subprocess.Popen(ccmd, stdout=subprocess.PIPE, stderr=err, text=True,
                                               env={**os.environ, "PYTHONUNBUFFERED": "1"}), err))
@@ -275,6 +280,7 @@ def _print_watch(table: dict, alive: set, t: float, tty: bool) -> None:
 
 def add_subcommands(sub) -> None:
     from offboard.cli import _add_config_args
+    from offboard.cli_fly import add_realtime_arg
 
     f = sub.add_parser("fleet", help="N bundled vehicles and N controllers on one Zenoh router")
     f.add_argument("--vehicles", type=int, default=3)
@@ -285,6 +291,7 @@ def add_subcommands(sub) -> None:
     _add_config_args(f)
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default="out/fleet", help="logs per vehicle (default: %(default)s)")
+    add_realtime_arg(f)
     f.set_defaults(func=cmd_fleet)
 
     w = sub.add_parser("watch", help="a live table of what the Zenoh bus carries")

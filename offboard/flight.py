@@ -25,6 +25,8 @@ from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard
 from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
+from offboard.rt import RealtimeError, policy_name, realtime
+from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
 from offboard.types import ControlOutput
 
@@ -122,10 +124,15 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
     ``signing_key`` (32 bytes, else ``link.key_file``): sign every frame (MAVLink 2).
     ``tlog_path``: record every frame sent and received there (pymavlink .tlog)."""
     cfg = fcfg.base
-    lp, sp, mp = fcfg.link, fcfg.safety, fcfg.mission
+    lp, mp = fcfg.link, fcfg.mission
     output = cfg.controller.output
     encoder = ENCODERS[output]
     lu = L.parse_url(url)  # LinkUrlError (a ValueError) for a bad one
+    prio = cfg.controller.realtime_priority
+    try:
+        require_realtime(prio)  # asked for real time: fail now, before discovery, if it cannot be had
+    except RealtimeError as exc:
+        raise FlightSetupError(str(exc)) from None
     if lu.kind in ("udpin", "tcpin") and lu.host == "0.0.0.0":
         log(f"warning: listening on every interface ({lu}); anyone who can reach port {lu.port} can feed us "
             f"telemetry: use 127.0.0.1 on one machine, MAVLink signing and a firewall otherwise")
@@ -180,8 +187,15 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
             except BusError as exc:
                 raise FlightSetupError(str(exc)) from None
         try:
-            return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-                        clock, interrupt, log, t_start, bus=bus)
+            # Only this thread goes real-time (the bus worker and Zenoh's runtime started above keep
+            # normal scheduling); restored before outputs and plots are written.
+            with realtime(prio) as policy:
+                if prio:
+                    log(f"loop thread {policy}")
+                return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
+                            clock, interrupt, log, t_start, bus=bus)
+        except RealtimeError as exc:
+            raise FlightSetupError(str(exc)) from None
         finally:
             if bus is not None:
                 bus.close()
@@ -276,13 +290,16 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
         link._wait(seconds)  # noqa: SLF001 - see report: MavlinkLink lacks a public wait
         feed(link.poll(), clock())
 
-    sched = Scheduler(1.0 / cfg.controller.rate_hz, clock, sleep)
     step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust)
     last_hb = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
-    quiet_gc = QuietGC(min(0.004, 0.3 * sched.period_s))  # no full-collection pauses on deadlines
+    period_s = 1.0 / cfg.controller.rate_hz
+    quiet_gc = QuietGC(min(0.004, 0.3 * period_s))  # no full-collection pauses on deadlines
     with quiet_gc:
+        # The grid starts after QuietGC's entry collection (tens of ms in a fresh process),
+        # so that set-up is not counted as missed deadlines.
+        sched = Scheduler(period_s, clock, sleep)
         while True:
             k = sched.wait()
             t_cycle = clock()
@@ -368,6 +385,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     loop["second_source"] = link.second_source
     loop["foreign_datagrams"] = link.foreign_datagrams
     loop["saturation_fraction"] = satwatch.fraction
+    loop["scheduling"] = policy_name()
     return FlightResult(result_code, reason, figures, loop, mode_changes,
                         [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
                         cols, flavour, clock() - t_start)

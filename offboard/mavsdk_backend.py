@@ -43,6 +43,8 @@ from offboard.geometry import q_to_euler_rpy
 from offboard.loop import Command, LoopStats, SafetyError, SafetyGuard, StaleWatch, VehicleClock
 from offboard.mission import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase
 from offboard.outputs import torque_authority_nm
+from offboard.rt import RealtimeError, policy_name, realtime
+from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
 from offboard.types import VehicleState
 
@@ -101,6 +103,10 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
     if output not in OUTPUTS:
         raise FlightSetupError(f"--backend mavsdk: output {output!r} not supported (use rates or attitude)")
     lu = L.parse_url(url)
+    try:
+        require_realtime(fcfg.base.controller.realtime_priority)  # before connecting: fail early
+    except RealtimeError as exc:
+        raise FlightSetupError(str(exc)) from None
     from mavsdk.logging import LogLevel, log_subscribe, log_unsubscribe
 
     def mavsdk_log(level, message, file, line) -> bool:  # its DEBUG/INFO chatter off stderr
@@ -182,7 +188,13 @@ async def _fly(fcfg, lu, duration_s, clock, interrupt, log) -> FlightResult:
                 (tel.subscribe_landed_state(), on_landed, "LANDED_STATE")]
         tasks = [asyncio.create_task(_drain(g, on, stats, name, clock)) for g, on, name in subs]
         try:
-            return await _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start)
+            prio = cfg.controller.realtime_priority  # this (asyncio) thread only; MAVSDK's own threads keep theirs
+            with realtime(prio) as policy:
+                if prio:
+                    log(f"loop thread {policy}")
+                return await _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start)
+        except RealtimeError as exc:
+            raise FlightSetupError(str(exc)) from None
         finally:
             for t in tasks:
                 t.cancel()
@@ -331,5 +343,6 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
                        [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
                        cols, FLAVOUR, clock() - t_start)
     res.loop["backend"] = "mavsdk"
+    res.loop["scheduling"] = policy_name()
     res.loop["state_time"] = "receive time" if tm.rx_time_fallback else "ATTITUDE_QUATERNION timestamp_us"
     return res

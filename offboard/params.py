@@ -112,6 +112,9 @@ class ControllerConfig:
     rate_hz: float = _f(100.0, gt=0.0, le=2000.0)
     output: Literal["rates", "attitude", "torque"] = "rates"
     dt_max_s: float = _f(0.1, gt=0.0)  # dt is clamped to this
+    # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.rt); 0: normal
+    # scheduling. Asked for and not permitted -> a one-line error, not a silent fallback.
+    realtime_priority: int = _f(0, ge=0, le=99)
 
 
 # --- trajectory ----------------------------------------------------------------------------

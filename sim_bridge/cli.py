@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing key (64 hex digits or 32 raw bytes, mode 600): sign everything sent")
     p.add_argument("--require-signing", action="store_true",
                    help="with --key-file: drop (and count) unsigned, badly signed and replayed frames")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="run the physics thread at Linux SCHED_FIFO priority PRIO (1..99; default 0: normal)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault at simulated time T: reboot@T (boot clock and mode reset), "
                         "motor=I:SCALE@T (rotor I, 0..3, max speed times SCALE)")
@@ -123,6 +125,12 @@ def main(argv: Optional[list[str]] = None) -> int:
         args = build_parser().parse_args(argv)
         if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:
             raise _UsageError("--sysid and --compid must be in 1..255")
+        if args.realtime:
+            from offboard.rt import RealtimeError, require
+            try:
+                require(args.realtime, "--realtime")
+            except RealtimeError as exc:
+                raise _UsageError(str(exc)) from None
         if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 1000.0):
             raise _UsageError(f"--speed {args.speed}: must be in 0.01..1000")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
@@ -203,13 +211,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     ready = {"url": args.url, "local": f"{face.local_addr[0]}:{face.local_addr[1]}", "sysid": args.sysid,
              "compid": args.compid, "autopilot": args.autopilot, "speed": args.speed,
              "physics_rate_hz": cfg.sim.physics_rate_hz,
+             "scheduling": f"SCHED_FIFO {args.realtime}" if args.realtime else "SCHED_OTHER",
              "signing": None if key is None else {"key": key.fingerprint, "required": args.require_signing}}
     from offboard.config import config_to_dict
     log({"type": "start", "wall_epoch_s": epoch, **ready, "config": config_to_dict(cfg)})
     print("READY " + json.dumps(ready), flush=True)
     rc = 0
     try:
-        rc = _run(vehicle, face, args.speed, args.duration, log, stop)
+        from offboard.rt import realtime
+        with realtime(args.realtime, "--realtime"):  # the physics thread only (offboard.rt)
+            rc = _run(vehicle, face, args.speed, args.duration, log, stop)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -70,11 +70,17 @@ def test_fly_whole_sequence_over_udp(vehicle):
     # here only that the statistics are there and the loop kept its rate
     assert lp["rate_hz"] == 100.0 and lp["cycles"] > 300 and lp["missed_deadlines"] <= 0.01 * lp["cycles"]
     assert lp["rx_rates_hz"]["ATTITUDE_QUATERNION"] > 50
+    assert lp["scheduling"] == "SCHED_OTHER"  # fly asks for real time only when configured (offboard.rt)
     for key in ("pos_rmse_m", "pos_rmse_settled_m", "final_pos_err_m", "att_err_max_settled", "reach_time_s",
                 "reach_time_bound_s", "torque_tv", "K_hat_max", "n_hat_max", "saturated_fraction", "nan", "wall_s",
                 "sim_s", "loop", "mode_changes"):
         assert key in fig
     assert (tmp / "fly" / "flight.csv").stat().st_size > 10000
+    import numpy as np
+
+    ticks = np.genfromtxt(tmp / "fly" / "flight.csv", delimiter=",", names=True, usecols=("tick",))["tick"]
+    # the tick grid starts after the loop's set-up (QuietGC's entry collection): tick 0 is the first row
+    assert ticks[0] == 0 and lp["cycles"] == len(ticks)
     # the controller's .tlog reads back with pymavlink: our setpoints and the vehicle's telemetry
     from pymavlink import mavutil
 
