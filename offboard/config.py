@@ -169,8 +169,12 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
-    path = path.resolve()
+def load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """A preset file as one merged tree: ``extends`` chains merged (child wins), a ``vehicle:``
+    file name replaced by that file's contents (its path kept under ``__file__`` for error
+    messages). Not validated: :func:`config_from_tree` does that, so that callers with extra
+    sections (``offboard.flight_params``) can take theirs out first."""
+    path = Path(path).resolve()
     if path in seen:
         raise ConfigError(f"{path}: extends: cycle")
     data = _read_yaml(path)
@@ -183,7 +187,7 @@ def _load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         return data
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: extends: must be a file name")
-    return _merge(_load_tree(path.parent / parent, seen + (path,)), data)
+    return _merge(load_tree(path.parent / parent, seen + (path,)), data)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -219,8 +223,12 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
 
 def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Config:
     """Load a preset file with ``--set`` overrides into a validated ``Config``."""
-    path = Path(path)
-    data = _load_tree(path)
+    return config_from_tree(Path(path), load_tree(Path(path)), overrides)
+
+
+def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = ()) -> Config:
+    """The validated ``Config`` of a tree read by :func:`load_tree` from ``path``, after the
+    ``--set`` overrides; ConfigError naming the file (or the vehicle file, or "with --set")."""
     overrides = list(overrides)
     data = apply_overrides(data, overrides)
     vehicle = data.get("vehicle")
@@ -228,14 +236,13 @@ def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Confi
     if isinstance(vehicle, dict) and "__file__" in vehicle:
         vfile = vehicle.pop("__file__")
     try:
-        cfg = build(Config, data)
+        return build(Config, data)
     except ConfigError as exc:
         msg = str(exc)
         origin = vfile if (vfile and msg.startswith("vehicle.")) else str(path)
         if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
             origin = f"{path} (with --set)"
         raise ConfigError(f"{origin}: {msg}") from None
-    return cfg
 
 
 def load_vehicle(path: str | Path) -> VehicleParams:

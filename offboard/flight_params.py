@@ -200,7 +200,7 @@ def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> Fligh
     overrides = list(overrides)
     base_over = [o for o in overrides if o.split("=", 1)[0].split(".")[0].strip() not in _SECTIONS]
     flight_over = [o for o in overrides if o not in base_over]
-    data = _config._load_tree(path)  # noqa: SLF001 - same package, same file rules
+    data = _config.load_tree(path)
     data = _config.apply_overrides(data, flight_over)
     flight_data = {k: data.pop(k) for k in _SECTIONS if k in data}
     try:
@@ -208,23 +208,6 @@ def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> Fligh
     except _config.ConfigError as exc:
         origin = f"{path} (with --set)" if flight_over else str(path)
         raise _config.ConfigError(f"{origin}: {exc}") from None
-    # the rest goes through load_config's own path: write nothing, reuse its checks
-    base = _load_base(path, data, base_over)
+    base = _config.config_from_tree(path, data, base_over)  # the rest: load_config's own checks
     return FlightConfig(base, flight)
 
-
-def _load_base(path: Path, data: dict, overrides: list[str]) -> Config:
-    """load_config's validation on an already-read tree (without the flight sections)."""
-    data = _config.apply_overrides(data, overrides)
-    vehicle = data.get("vehicle")
-    vfile = None
-    if isinstance(vehicle, dict) and "__file__" in vehicle:
-        vfile = vehicle.pop("__file__")
-    try:
-        return _config.build(Config, data)
-    except _config.ConfigError as exc:
-        msg = str(exc)
-        origin = vfile if (vfile and msg.startswith("vehicle.")) else str(path)
-        if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
-            origin = f"{path} (with --set)"
-        raise _config.ConfigError(f"{origin}: {msg}") from None

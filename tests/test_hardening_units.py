@@ -3,6 +3,8 @@ injection (reboot, weak rotor), and the aggregator across a reboot."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -29,7 +31,7 @@ def test_saturation_watch_trips_only_when_sustained():
 def vehicle():
     from offboard.config import load_config
     from sim_bridge.vehicle import SimVehicle
-    from tests.conftest import REPO
+    REPO = Path(__file__).resolve().parents[1]
 
     cfg = load_config(REPO / "config" / "default.yaml", ["sim.initial.rpy_deg=[0,0,0]"])
     return SimVehicle(cfg, "px4")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -98,7 +99,7 @@ def face():
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle
-    from tests.conftest import REPO
+    REPO = Path(__file__).resolve().parents[1]
 
     cfg = load_config(REPO / "config" / "default.yaml", ["sim.initial.rpy_deg=[0,0,0]", "sim.initial.pos_ned_m=[0,0,0]"])
     f = MavlinkFace(SimVehicle(cfg, "px4"), f"udpout:127.0.0.1:{free_udp_port()}")
@@ -200,7 +201,7 @@ def signed_face():
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle
-    from tests.conftest import REPO
+    REPO = Path(__file__).resolve().parents[1]
 
     cfg = load_config(REPO / "config" / "default.yaml", ["sim.initial.rpy_deg=[0,0,0]"])
     f = MavlinkFace(SimVehicle(cfg, "px4"), f"udpout:127.0.0.1:{free_udp_port()}",
