@@ -60,16 +60,9 @@ def _check_time(t_s: float) -> float:
 
 def _reference(p, v, a, j, s, yaw_rad: float) -> Reference:
     """Fresh arrays on every call: a consumer may keep or modify what it receives."""
-    return Reference(
-        pos_ned_m=np.array(p, dtype=float),
-        vel_ned_m_s=np.array(v, dtype=float),
-        acc_ned_m_s2=np.array(a, dtype=float),
-        jerk_ned_m_s3=np.array(j, dtype=float),
-        snap_ned_m_s4=np.array(s, dtype=float),
-        yaw_rad=yaw_rad,
-        yaw_rate_rad_s=0.0,
-        yaw_acc_rad_s2=0.0,
-    )
+    # positional (pos, vel, acc, jerk, snap, yaw, yaw rate, yaw acceleration): cheaper than keywords
+    return Reference(np.array(p, dtype=float), np.array(v, dtype=float), np.array(a, dtype=float),
+                     np.array(j, dtype=float), np.array(s, dtype=float), yaw_rad, 0.0, 0.0)
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -112,18 +105,22 @@ class PaperTrajectory(Trajectory):
     def __init__(self, yaw_rad: float = 0.0) -> None:
         self.yaw_rad = float(yaw_rad)
         self.duration_s = math.inf
+        # the amplitudes of the derivatives, A w^k (the products sample() would form first)
+        ax, wx, ay, wy = self.AMP_X_M, self.W_X_RAD_S, self.AMP_Y_M, self.W_Y_RAD_S
+        self._k = (-ax * wx, -ay * wy, -ax * wx**2, -ay * wy**2, ax * wx**3, ay * wy**3, ax * wx**4, ay * wy**4)
 
     def sample(self, t_s: float) -> Reference:
         t = _check_time(t_s)
         ax, wx, ay, wy = self.AMP_X_M, self.W_X_RAD_S, self.AMP_Y_M, self.W_Y_RAD_S
         cx, sx = math.cos(wx * t), math.sin(wx * t)
         cy, sy = math.cos(wy * t), math.sin(wy * t)
+        k1x, k1y, k2x, k2y, k3x, k3y, k4x, k4y = self._k
         return _reference(
             (ax * cx, ay * cy, self.Z0_M - self.CLIMB_M_S * t),
-            (-ax * wx * sx, -ay * wy * sy, -self.CLIMB_M_S),
-            (-ax * wx**2 * cx, -ay * wy**2 * cy, 0.0),
-            (ax * wx**3 * sx, ay * wy**3 * sy, 0.0),
-            (ax * wx**4 * cx, ay * wy**4 * cy, 0.0),
+            (k1x * sx, k1y * sy, -self.CLIMB_M_S),
+            (k2x * cx, k2y * cy, 0.0),
+            (k3x * sx, k3y * sy, 0.0),
+            (k4x * cx, k4y * cy, 0.0),
             self.yaw_rad,
         )
 

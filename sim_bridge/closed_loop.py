@@ -18,7 +18,7 @@ from offboard.metrics import FlightFigures, flight_figures
 from offboard.params import Config, SimConfig
 from offboard.trajectory import make_trajectory
 from offboard.types import ControlOutput, Limits, Reference, VehicleState
-from sim_bridge.dynamics import Plant, PlantParams, Truth
+from sim_bridge.dynamics import N_STATE, Plant, PlantParams, Truth
 
 
 def initial_x(cfg: Config) -> list:
@@ -125,10 +125,18 @@ class Sensor:
         self.sim = sim
         self.rng = rng
         self.buffer: deque[VehicleState] = deque()
+        self._clean = not (sim.noise_pos_m > 0.0 or sim.noise_vel_m_s > 0.0 or sim.noise_att_rad > 0.0
+                           or sim.noise_rate_rad_s > 0.0 or sim.delay_s > 0.0)
 
     def measure(self, truth: Truth) -> VehicleState:
+        return self.measure_arrays(truth.t_s, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz,
+                                   truth.rate_frd_rad_s)
+
+    def measure_arrays(self, t_s: float, pos, vel, q, w) -> VehicleState:
+        """``measure`` from the true position, velocity, attitude and rate (arrays, not modified)."""
+        if self._clean:  # no noise, no delay: the truth as it is
+            return VehicleState(t_s, pos, vel, q, w)
         sim = self.sim
-        pos, vel, q, w = truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz, truth.rate_frd_rad_s
         if sim.noise_pos_m > 0.0:
             pos = pos + self.rng.normal(0.0, sim.noise_pos_m, 3)
         if sim.noise_vel_m_s > 0.0:
@@ -137,27 +145,33 @@ class Sensor:
             q = normalize(q_mul(q, q_exp_rate(self.rng.normal(0.0, sim.noise_att_rad, 3), 1.0)))
         if sim.noise_rate_rad_s > 0.0:
             w = w + self.rng.normal(0.0, sim.noise_rate_rad_s, 3)
-        st = VehicleState(truth.t_s, pos, vel, q, w)
+        st = VehicleState(t_s, pos, vel, q, w)
         if sim.delay_s <= 0.0:
             return st
         self.buffer.append(st)
-        while len(self.buffer) > 1 and self.buffer[1].t_s <= truth.t_s - sim.delay_s + 1e-9:
+        while len(self.buffer) > 1 and self.buffer[1].t_s <= t_s - sim.delay_s + 1e-9:
             self.buffer.popleft()
         return self.buffer[0]
 
 
 @dataclass
 class Record:
-    """One row per control step (the CSV of ``simulate --out``)."""
+    """One row per control step (the CSV of ``simulate --out``): column name -> a sequence
+    with one entry per step (``run_closed_loop`` gives lists for scalars and (steps, n)
+    arrays for vectors; ``add`` appends to lists)."""
 
     columns: dict = field(default_factory=dict)
 
     def add(self, **values) -> None:
         for k, v in values.items():
-            self.columns.setdefault(k, []).append(v)
+            col = self.columns.setdefault(k, [])
+            if not isinstance(col, list):
+                col = self.columns[k] = list(col)
+            col.append(v)
 
     def array(self, key: str) -> np.ndarray:
-        return np.asarray(self.columns.get(key, []), dtype=float)
+        """The column as a float array of its own (a copy)."""
+        return np.array(self.columns.get(key, []), dtype=float)
 
 
 @dataclass
@@ -186,16 +200,34 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     n_sub = max(1, int(round(cfg.sim.physics_rate_hz / cfg.controller.rate_hz)))
     dt_ctrl = n_sub * dt_phys
     steps = int(math.floor(duration / dt_ctrl + 1e-9))
-    rec = Record()
     nan = False
     att_mode = cfg.sim.attitude_reference.enabled
     if att_mode:  # attitude-only: hold the start position's altitude, e_pos is the drift from it
         p0 = np.array(cfg.sim.initial.pos_ned_m, dtype=float)
         hold_down = float(p0[2])
         hold_ref = Reference(p0, np.zeros(3), np.zeros(3))
+    # The record, kept compact while flying: the plant state x as one flat list of floats per
+    # step, the scalars in lists, and the vectors of the reference and the output as one
+    # concatenated row per step; split into the Record's columns (in the CSV's order) at the
+    # end. (Record.add with an array per vector per step cost ~7 us a step, half the cascade.)
+    xs: list = []
+    rows: list = []
+    t_col, e0_col, thrust_col, thrust_norm_col, sat_col, ground_col = [], [], [], [], [], []
+    r_x, r_row = xs.extend, rows.append
+    r_t, r_e0, r_thrust_n, r_thrust_norm, r_saturated, r_on_ground = (
+        t_col.append, e0_col.append, thrust_col.append, thrust_norm_col.append, sat_col.append, ground_col.append)
+    concatenate = np.concatenate
+    isfinite = math.isfinite
+    array = np.array
+    measure = sensor.measure_arrays
+    update = getattr(controller, "update", None)
+    step = plant.step
     for k in range(steps + 1):
-        truth = plant.truth()
-        state = sensor.measure(truth)
+        # the truth of the plant (what Plant.truth() holds), without building a Truth
+        x = plant.x
+        pos = array(x[0:3])
+        vel, q, rate = array(x[3:6]), array(x[6:10]), array(x[10:13])
+        state = measure(plant.t, pos, vel, q, rate)
         t = k * dt_ctrl
         if att_mode:
             ref = hold_ref
@@ -204,28 +236,51 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
                                                hold_thrust_n(cfg, state, hold_down), dt_ctrl if k else 0.0)
         else:
             ref = traj.sample(t)
-            out = controller.update(state, ref, dt_ctrl if k else 0.0)
+            out = update(state, ref, dt_ctrl if k else 0.0)
         sat = False
-        if not out.valid or not np.all(np.isfinite(truth.pos_ned_m)):
+        if not (out.valid and isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2])):
             nan = True
         if mixer is not None:
             alloc = mixer.allocate(out.thrust_n, out.torque_frd_nm)
             plant.set_input(np.sqrt(alloc.rotor_speed_sq))
             sat = alloc.saturated
         else:
-            plant.set_input((out.thrust_n, *out.torque_frd_nm))
-        rec.add(t=t, pos=truth.pos_ned_m, vel=truth.vel_ned_m_s, q=truth.q_wxyz, rate=truth.rate_frd_rad_s,
-                ref_pos=ref.pos_ned_m, q_d=out.q_d_wxyz, e_pos=(truth.pos_ned_m - ref.pos_ned_m) if att_mode else out.e_pos_ned_m, e_att=out.e_att, e0=out.e0,
-                s=out.s, K_hat=out.K_hat, n_hat=out.n_hat, d_hat=out.d_hat, thrust_n=out.thrust_n,
-                thrust_norm=out.thrust_norm, torque=out.torque_frd_nm, rate_cmd=out.rate_cmd_frd_rad_s,
-                rotor=truth.rotor_speed_rad_s, saturated=sat, on_ground=truth.on_ground)
+            tq = out.torque_frd_nm
+            plant.set_input((out.thrust_n, *(tq.tolist() if type(tq) is np.ndarray else tq)))
+        r_t(t)
+        r_x(x)  # pos, vel, q, rate, rotor: the truth
+        r_row(concatenate((ref.pos_ned_m, out.q_d_wxyz, (pos - ref.pos_ned_m) if att_mode else out.e_pos_ned_m,
+                           out.e_att, out.s, out.K_hat, out.n_hat, out.d_hat, out.torque_frd_nm,
+                           out.rate_cmd_frd_rad_s)))
+        r_e0(out.e0)
+        r_thrust_n(out.thrust_n)
+        r_thrust_norm(out.thrust_norm)
+        r_saturated(sat)
+        r_on_ground(plant.on_ground)
         if nan or k == steps:
             break
         for _ in range(n_sub):
-            plant.step(dt_phys)
-        if not all(math.isfinite(v) for v in plant.x):
+            step(dt_phys)
+        if not all(map(isfinite, plant.x)):
             nan = True
             break
+    X = np.array(xs, dtype=float).reshape(-1, N_STATE)
+    V = np.asarray(rows, dtype=float)  # a ragged row (a vector changed length) raises here
+    vec = {}
+    i = 0  # the widths of the last row's parts (every row has the same)
+    for key, a in zip(("ref_pos", "q_d", "e_pos", "e_att", "s", "K_hat", "n_hat", "d_hat", "torque", "rate_cmd"),
+                      (ref.pos_ned_m, out.q_d_wxyz, pos if att_mode else out.e_pos_ned_m, out.e_att, out.s,
+                       out.K_hat, out.n_hat, out.d_hat, out.torque_frd_nm, out.rate_cmd_frd_rad_s)):
+        n = np.size(a)
+        vec[key] = V[:, i:i + n]
+        i += n
+    if i != V.shape[1]:
+        raise ValueError(f"record: rows of {V.shape[1]} values, the parts make {i}")
+    rec = Record({"t": t_col, "pos": X[:, 0:3], "vel": X[:, 3:6], "q": X[:, 6:10], "rate": X[:, 10:13],
+                  "ref_pos": vec["ref_pos"], "q_d": vec["q_d"], "e_pos": vec["e_pos"], "e_att": vec["e_att"],
+                  "e0": e0_col, "s": vec["s"], "K_hat": vec["K_hat"], "n_hat": vec["n_hat"], "d_hat": vec["d_hat"],
+                  "thrust_n": thrust_col, "thrust_norm": thrust_norm_col, "torque": vec["torque"],
+                  "rate_cmd": vec["rate_cmd"], "rotor": X[:, 13:17], "saturated": sat_col, "on_ground": ground_col})
     a = rec.array
     K_hat0 = getattr(getattr(cfg, "attitude", None), "K_hat0", (0.0,))
     fig = flight_figures(a("t"), a("e_pos"), a("e_att"), a("s"), a("torque"), a("K_hat"), a("n_hat"),

@@ -149,7 +149,9 @@ def derivative(t: float, x, u, p: PlantParams) -> list:
 
 def rk4_step(t: float, x: list, u, dt: float, p: PlantParams) -> list:
     """One fixed RK4 step with the input held; the quaternion is renormalised after."""
-    if p.motors and p.motor_tau_s <= 0.0:  # no lag: the commanded speeds act during this step
+    if not p.motors:
+        return _rk4_step_direct(t, x, u, dt, p)
+    if p.motor_tau_s <= 0.0:  # no lag: the commanded speeds act during this step
         x = [*x[:13], *(min(max(u[i], p.rotor_min), p.rotor_max) for i in range(4))]
     k1 = derivative(t, x, u, p)
     h2 = 0.5 * dt
@@ -167,6 +169,178 @@ def rk4_step(t: float, x: list, u, dt: float, p: PlantParams) -> list:
     xn[8] /= n
     xn[9] /= n
     return xn
+
+
+def _rk4_step_direct(t: float, x: list, u, dt: float, p: PlantParams, mi_cache: list | None = None) -> list:
+    """``rk4_step`` with the motors off (the wrench is ``u``, constant over the step), fused:
+    ``derivative`` written out for the four stages on local floats, the rotor speeds (whose
+    derivative is zero) carried through, and the mass and inertia evaluated once per distinct
+    stage time. The same operations in the same order as ``derivative`` and the generic RK4,
+    so the same numbers to the last bit (tests/test_dynamics.py compares both).
+    ``mi_cache`` ([t, (m, Ixx, Iyy, Izz), params], updated in place): the mass and inertia at
+    the end of the previous step, which is this step's start when steps are chained (same t,
+    same params)."""
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, r0, r1, r2, r3 = x
+    nF, tx, ty, tz = -u[0], u[1], u[2], u[3]
+    g = p.gravity_m_s2
+    fdx, fdy, fdz = p.force_dist_ned
+    dtx, dty, dtz = p.torque_dist_frd
+    dl0, dl1, dl2 = p.drag_lin
+    dq0, dq1, dq2 = p.drag_quad
+    h2 = 0.5 * dt
+    th = t + h2
+    if p.variations:
+        if mi_cache is not None and mi_cache[0] == t and mi_cache[2] is p:
+            m1, jx1, jy1, jz1 = mi_cache[1]
+        else:
+            m1, jx1, jy1, jz1 = p.mass_inertia(t)
+        m2, jx2, jy2, jz2 = p.mass_inertia(th)
+        t4 = t + dt
+        mi4 = p.mass_inertia(t4)
+        m4, jx4, jy4, jz4 = mi4
+        if mi_cache is not None:
+            mi_cache[0], mi_cache[1], mi_cache[2] = t4, mi4, p
+    else:
+        m1 = m2 = m4 = p.mass_kg
+        jx1 = jx2 = jx4 = p.inertia[0]
+        jy1 = jy2 = jy4 = p.inertia[1]
+        jz1 = jz2 = jz4 = p.inertia[2]
+    drag = dl0 or dl1 or dl2 or dq0 or dq1 or dq2
+    if drag:
+        wn1, wn2, wn4 = p.wind(t), p.wind(th), p.wind(t + dt)
+    # k1
+    b3x = 2.0 * (qx * qz + qw * qy)
+    b3y = 2.0 * (qy * qz - qw * qx)
+    b3z = 1.0 - 2.0 * (qx * qx + qy * qy)
+    if drag:
+        rx, ry, rz = vx - wn1[0], vy - wn1[1], vz - wn1[2]
+        fx = fdx - (dl0 * rx + dq0 * abs(rx) * rx)
+        fy = fdy - (dl1 * ry + dq1 * abs(ry) * ry)
+        fz = fdz - (dl2 * rz + dq2 * abs(rz) * rz)
+    else:
+        fx, fy, fz = fdx, fdy, fdz
+    d1_3 = (nF * b3x + fx) / m1
+    d1_4 = (nF * b3y + fy) / m1
+    d1_5 = g + (nF * b3z + fz) / m1
+    d1_6 = 0.5 * (-qx * wx - qy * wy - qz * wz)
+    d1_7 = 0.5 * (qw * wx + qy * wz - qz * wy)
+    d1_8 = 0.5 * (qw * wy - qx * wz + qz * wx)
+    d1_9 = 0.5 * (qw * wz + qx * wy - qy * wx)
+    d1_10 = ((jy1 - jz1) * wy * wz + tx + dtx) / jx1
+    d1_11 = ((jz1 - jx1) * wz * wx + ty + dty) / jy1
+    d1_12 = ((jx1 - jy1) * wx * wy + tz + dtz) / jz1
+    vx2 = vx + h2 * d1_3
+    vy2 = vy + h2 * d1_4
+    vz2 = vz + h2 * d1_5
+    qw2 = qw + h2 * d1_6
+    qx2 = qx + h2 * d1_7
+    qy2 = qy + h2 * d1_8
+    qz2 = qz + h2 * d1_9
+    wx2 = wx + h2 * d1_10
+    wy2 = wy + h2 * d1_11
+    wz2 = wz + h2 * d1_12
+    # k2
+    b3x = 2.0 * (qx2 * qz2 + qw2 * qy2)
+    b3y = 2.0 * (qy2 * qz2 - qw2 * qx2)
+    b3z = 1.0 - 2.0 * (qx2 * qx2 + qy2 * qy2)
+    if drag:
+        rx, ry, rz = vx2 - wn2[0], vy2 - wn2[1], vz2 - wn2[2]
+        fx = fdx - (dl0 * rx + dq0 * abs(rx) * rx)
+        fy = fdy - (dl1 * ry + dq1 * abs(ry) * ry)
+        fz = fdz - (dl2 * rz + dq2 * abs(rz) * rz)
+    else:
+        fx, fy, fz = fdx, fdy, fdz
+    d2_3 = (nF * b3x + fx) / m2
+    d2_4 = (nF * b3y + fy) / m2
+    d2_5 = g + (nF * b3z + fz) / m2
+    d2_6 = 0.5 * (-qx2 * wx2 - qy2 * wy2 - qz2 * wz2)
+    d2_7 = 0.5 * (qw2 * wx2 + qy2 * wz2 - qz2 * wy2)
+    d2_8 = 0.5 * (qw2 * wy2 - qx2 * wz2 + qz2 * wx2)
+    d2_9 = 0.5 * (qw2 * wz2 + qx2 * wy2 - qy2 * wx2)
+    d2_10 = ((jy2 - jz2) * wy2 * wz2 + tx + dtx) / jx2
+    d2_11 = ((jz2 - jx2) * wz2 * wx2 + ty + dty) / jy2
+    d2_12 = ((jx2 - jy2) * wx2 * wy2 + tz + dtz) / jz2
+    vx3 = vx + h2 * d2_3
+    vy3 = vy + h2 * d2_4
+    vz3 = vz + h2 * d2_5
+    qw3 = qw + h2 * d2_6
+    qx3 = qx + h2 * d2_7
+    qy3 = qy + h2 * d2_8
+    qz3 = qz + h2 * d2_9
+    wx3 = wx + h2 * d2_10
+    wy3 = wy + h2 * d2_11
+    wz3 = wz + h2 * d2_12
+    # k3
+    b3x = 2.0 * (qx3 * qz3 + qw3 * qy3)
+    b3y = 2.0 * (qy3 * qz3 - qw3 * qx3)
+    b3z = 1.0 - 2.0 * (qx3 * qx3 + qy3 * qy3)
+    if drag:
+        rx, ry, rz = vx3 - wn2[0], vy3 - wn2[1], vz3 - wn2[2]
+        fx = fdx - (dl0 * rx + dq0 * abs(rx) * rx)
+        fy = fdy - (dl1 * ry + dq1 * abs(ry) * ry)
+        fz = fdz - (dl2 * rz + dq2 * abs(rz) * rz)
+    else:
+        fx, fy, fz = fdx, fdy, fdz
+    d3_3 = (nF * b3x + fx) / m2
+    d3_4 = (nF * b3y + fy) / m2
+    d3_5 = g + (nF * b3z + fz) / m2
+    d3_6 = 0.5 * (-qx3 * wx3 - qy3 * wy3 - qz3 * wz3)
+    d3_7 = 0.5 * (qw3 * wx3 + qy3 * wz3 - qz3 * wy3)
+    d3_8 = 0.5 * (qw3 * wy3 - qx3 * wz3 + qz3 * wx3)
+    d3_9 = 0.5 * (qw3 * wz3 + qx3 * wy3 - qy3 * wx3)
+    d3_10 = ((jy2 - jz2) * wy3 * wz3 + tx + dtx) / jx2
+    d3_11 = ((jz2 - jx2) * wz3 * wx3 + ty + dty) / jy2
+    d3_12 = ((jx2 - jy2) * wx3 * wy3 + tz + dtz) / jz2
+    vx4 = vx + dt * d3_3
+    vy4 = vy + dt * d3_4
+    vz4 = vz + dt * d3_5
+    qw4 = qw + dt * d3_6
+    qx4 = qx + dt * d3_7
+    qy4 = qy + dt * d3_8
+    qz4 = qz + dt * d3_9
+    wx4 = wx + dt * d3_10
+    wy4 = wy + dt * d3_11
+    wz4 = wz + dt * d3_12
+    # k4
+    b3x = 2.0 * (qx4 * qz4 + qw4 * qy4)
+    b3y = 2.0 * (qy4 * qz4 - qw4 * qx4)
+    b3z = 1.0 - 2.0 * (qx4 * qx4 + qy4 * qy4)
+    if drag:
+        rx, ry, rz = vx4 - wn4[0], vy4 - wn4[1], vz4 - wn4[2]
+        fx = fdx - (dl0 * rx + dq0 * abs(rx) * rx)
+        fy = fdy - (dl1 * ry + dq1 * abs(ry) * ry)
+        fz = fdz - (dl2 * rz + dq2 * abs(rz) * rz)
+    else:
+        fx, fy, fz = fdx, fdy, fdz
+    d4_3 = (nF * b3x + fx) / m4
+    d4_4 = (nF * b3y + fy) / m4
+    d4_5 = g + (nF * b3z + fz) / m4
+    d4_6 = 0.5 * (-qx4 * wx4 - qy4 * wy4 - qz4 * wz4)
+    d4_7 = 0.5 * (qw4 * wx4 + qy4 * wz4 - qz4 * wy4)
+    d4_8 = 0.5 * (qw4 * wy4 - qx4 * wz4 + qz4 * wx4)
+    d4_9 = 0.5 * (qw4 * wz4 + qx4 * wy4 - qy4 * wx4)
+    d4_10 = ((jy4 - jz4) * wy4 * wz4 + tx + dtx) / jx4
+    d4_11 = ((jz4 - jx4) * wz4 * wx4 + ty + dty) / jy4
+    d4_12 = ((jx4 - jy4) * wx4 * wy4 + tz + dtz) / jz4
+    d6 = dt / 6.0
+    pxn = px + d6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4)
+    pyn = py + d6 * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4)
+    pzn = pz + d6 * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4)
+    vxn = vx + d6 * (d1_3 + 2.0 * d2_3 + 2.0 * d3_3 + d4_3)
+    vyn = vy + d6 * (d1_4 + 2.0 * d2_4 + 2.0 * d3_4 + d4_4)
+    vzn = vz + d6 * (d1_5 + 2.0 * d2_5 + 2.0 * d3_5 + d4_5)
+    qwn = qw + d6 * (d1_6 + 2.0 * d2_6 + 2.0 * d3_6 + d4_6)
+    qxn = qx + d6 * (d1_7 + 2.0 * d2_7 + 2.0 * d3_7 + d4_7)
+    qyn = qy + d6 * (d1_8 + 2.0 * d2_8 + 2.0 * d3_8 + d4_8)
+    qzn = qz + d6 * (d1_9 + 2.0 * d2_9 + 2.0 * d3_9 + d4_9)
+    wxn = wx + d6 * (d1_10 + 2.0 * d2_10 + 2.0 * d3_10 + d4_10)
+    wyn = wy + d6 * (d1_11 + 2.0 * d2_11 + 2.0 * d3_11 + d4_11)
+    wzn = wz + d6 * (d1_12 + 2.0 * d2_12 + 2.0 * d3_12 + d4_12)
+
+    n = math.sqrt(qwn * qwn + qxn * qxn + qyn * qyn + qzn * qzn)
+    # rotor speeds: x + dt/6 (0 + 2 0 + 2 0 + 0), written as x + 0.0 to keep the bits
+    return [pxn, pyn, pzn, vxn, vyn, vzn, qwn / n, qxn / n, qyn / n, qzn / n, wxn, wyn, wzn,
+            r0 + 0.0, r1 + 0.0, r2 + 0.0, r3 + 0.0]
 
 
 @dataclass(frozen=True)
@@ -200,6 +374,7 @@ class Plant:
         self.u = [0.0, 0.0, 0.0, 0.0] if not params.motors else [params.rotor_min] * 4
         self.on_ground = ground and self.x[2] >= ground_down_m
         self.ground_contacts = 0  # touch-downs after being airborne
+        self._mi_cache = [None, None, None]  # mass_inertia at the end of the last step (motors off)
 
     @staticmethod
     def initial_state(pos_ned_m, vel_ned_m_s, q_wxyz, rate_frd_rad_s, rotor_speed_rad_s=(0.0,) * 4) -> list:
@@ -208,10 +383,14 @@ class Plant:
 
     def set_input(self, u) -> None:
         """(F, tau_x, tau_y, tau_z) with motors off; 4 rotor speed commands with motors on."""
-        self.u = [float(a) for a in u]
+        self.u = list(map(float, u))
 
     def step(self, dt: float) -> None:
-        xn = rk4_step(self.t, self.x, self.u, dt, self.p)
+        p = self.p
+        if p.motors:
+            xn = rk4_step(self.t, self.x, self.u, dt, p)
+        else:  # what rk4_step does, with the mass and inertia carried over from the last step
+            xn = _rk4_step_direct(self.t, self.x, self.u, dt, p, self._mi_cache)
         self.t += dt
         if self.ground and xn[2] >= self.ground_down_m:
             # Ground contact: the vehicle cannot sink; it rests (no sliding, no spinning)

@@ -139,16 +139,37 @@ class AFTSMC:
         self.l1 = (2.0 - self.r) * gains.eps ** (self.r - 1.0)
         self.l2 = (self.r - 1.0) * gains.eps ** (self.r - 2.0)
         self.tau_max = None if gains.torque_max_nm is None else tuple(gains.torque_max_nm)
+        # constants of the step (the gains are frozen; a new config is a new object)
+        self._eps = gains.eps
+        ys = gains.yaw_gain_scale  # diagonal gains: the derivation holds per axis
+        self._g12 = (gains.gamma1, gains.gamma2, ys * gains.gamma1, ys * gains.gamma2)
+        self._switch = gains.switch
+        self._k_phi = 1.0 / gains.phi
         self.reset()
 
     def reset(self) -> None:
         self.K_hat = [float(k) for k in self.g.K_hat0]
 
     def update(self, q_wxyz, rate_frd_rad_s, q_d_wxyz, w_d, w_d_dot, dt_s: float) -> AttitudeOutput:
-        g = self.g
-        Jx, Jy, Jz = self.J
         qw, qx, qy, qz = q_wxyz.tolist() if isinstance(q_wxyz, np.ndarray) else q_wxyz
         dw, dx, dy, dz = q_d_wxyz.tolist() if isinstance(q_d_wxyz, np.ndarray) else q_d_wxyz
+        w = rate_frd_rad_s.tolist() if isinstance(rate_frd_rad_s, np.ndarray) else rate_frd_rad_s
+        if isinstance(w_d, np.ndarray):
+            w_d = w_d.tolist()
+        if isinstance(w_d_dot, np.ndarray):
+            w_d_dot = w_d_dot.tolist()
+        tau, rate_cmd, e0, e, we, s, K_clamped, torque_clamped, finite = self.step_raw(
+            qw, qx, qy, qz, dw, dx, dy, dz, w, w_d, w_d_dot, dt_s)
+        return AttitudeOutput(np.array(tau), np.array(rate_cmd), e0, np.array(e), we, np.array(s),
+                              np.array(self.K_hat), K_clamped, torque_clamped, finite)
+
+    def step_raw(self, qw, qx, qy, qz, dw, dx, dy, dz, w, w_d, w_d_dot, dt_s: float) -> tuple:
+        """``update`` on floats without building arrays: (tau, rate_cmd, e0, e, w_e, s,
+        K_hat_clamped, torque_clamped, finite), vectors as tuples; K_hat is left in
+        ``self.K_hat``. The hot path of the cascade: cross products, R_e^T and Delta inlined
+        (the same operations in the same order as the helpers above, so the same rounding)."""
+        g = self.g
+        Jx, Jy, Jz = self.J
         # q_e = q_d^* (x) q (eq. 25, 28); shortest rotation
         e0 = dw * qw + dx * qx + dy * qy + dz * qz
         ex = dw * qx - dx * qw - dy * qz + dz * qy
@@ -156,79 +177,113 @@ class AFTSMC:
         ez = dw * qz - dx * qy + dy * qx - dz * qw
         if e0 < 0.0:
             e0, ex, ey, ez = -e0, -ex, -ey, -ez
-        e = (ex, ey, ez)
-        w = rate_frd_rad_s.tolist() if isinstance(rate_frd_rad_s, np.ndarray) else rate_frd_rad_s
-        if isinstance(w_d, np.ndarray):
-            w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
-        wdb = _rot_inv(e0, ex, ey, ez, w_d)  # R_e^T w_d, R_e = R_d^T R (D2)
-        wddb = _rot_inv(e0, ex, ey, ez, w_d_dot)  # R_e^T w_d_dot
-        we = (w[0] - wdb[0], w[1] - wdb[1], w[2] - wdb[2])  # D2
-        e0_dot = -0.5 * (ex * we[0] + ey * we[1] + ez * we[2])  # D3
-        exw = _cross(e, we)
-        e_dot = (0.5 * (e0 * we[0] + exw[0]), 0.5 * (e0 * we[1] + exw[1]), 0.5 * (e0 * we[2] + exw[2]))
+        w0, w1, w2 = w
+        # R_e^T w_d and R_e^T w_d_dot, R_e = R_d^T R (D2): _rot_inv(e0, ex, ey, ez, .)
+        ux, uy, uz = -ex, -ey, -ez
+        v0, v1, v2 = w_d
+        tx = 2.0 * (uy * v2 - uz * v1)
+        ty = 2.0 * (uz * v0 - ux * v2)
+        tz = 2.0 * (ux * v1 - uy * v0)
+        wdb0 = v0 + e0 * tx + (uy * tz - uz * ty)
+        wdb1 = v1 + e0 * ty + (uz * tx - ux * tz)
+        wdb2 = v2 + e0 * tz + (ux * ty - uy * tx)
+        v0, v1, v2 = w_d_dot
+        tx = 2.0 * (uy * v2 - uz * v1)
+        ty = 2.0 * (uz * v0 - ux * v2)
+        tz = 2.0 * (ux * v1 - uy * v0)
+        wddb0 = v0 + e0 * tx + (uy * tz - uz * ty)
+        wddb1 = v1 + e0 * ty + (uz * tx - ux * tz)
+        wddb2 = v2 + e0 * tz + (ux * ty - uy * tx)
+        we0, we1, we2 = w0 - wdb0, w1 - wdb1, w2 - wdb2  # D2
+        e0_dot = -0.5 * (ex * we0 + ey * we1 + ez * we2)  # D3
+        # e_dot = 1/2 (e0 w_e + e x w_e)
+        ed0 = 0.5 * (e0 * we0 + (ey * we2 - ez * we1))
+        ed1 = 0.5 * (e0 * we1 + (ez * we0 - ex * we2))
+        ed2 = 0.5 * (e0 * we2 + (ex * we1 - ey * we0))
         a = g.gamma3 + 0.5 * e0  # M = a I + [e/2]x
-        c = (0.5 * ex, 0.5 * ey, 0.5 * ez)
-        r, eps, sm, l1, l2 = self.r, g.eps, self.smooth, self.l1, self.l2
-        D0, dD0 = _delta1(ex, r, eps, sm, l1, l2)  # D6
-        D1, dD1 = _delta1(ey, r, eps, sm, l1, l2)
-        D2, dD2 = _delta1(ez, r, eps, sm, l1, l2)
-        g1, g2 = g.gamma1, g.gamma2
-        ys = g.yaw_gain_scale  # diagonal gains: the derivation holds per axis
-        g1z, g2z = ys * g1, ys * g2
-        cw = _cross(c, we)
-        s = (a * we[0] + cw[0] + g1 * ex + g2 * D0,  # eq. 32, 33
-             a * we[1] + cw[1] + g1 * ey + g2 * D1,
-             a * we[2] + cw[2] + g1z * ez + g2z * D2)
-        K = self.K_hat
-        if g.switch == "tanh":  # D7 (the common case inline; sw1 handles the others)
-            k_phi = 1.0 / g.phi
-            sw = (math.tanh(s[0] * k_phi), math.tanh(s[1] * k_phi), math.tanh(s[2] * k_phi))
+        cx, cy, cz = 0.5 * ex, 0.5 * ey, 0.5 * ez
+        # Delta(e), Delta'(e) per axis (D6; _delta1)
+        r, eps = self.r, self._eps
+        ab = abs(ex)
+        if ab > eps:
+            pw = ab**r
+            D0, dD0 = (pw if ex > 0.0 else -pw), r * pw / ab
+        elif self.smooth:
+            D0, dD0 = self.l1 * ex + self.l2 * ex * ab, self.l1 + 2.0 * self.l2 * ab
         else:
-            sw = (_sw1(s[0], g.switch, g.phi), _sw1(s[1], g.switch, g.phi), _sw1(s[2], g.switch, g.phi))
-        edw = _cross(e_dot, we)
+            D0, dD0 = ex, 1.0
+        ab = abs(ey)
+        if ab > eps:
+            pw = ab**r
+            D1, dD1 = (pw if ey > 0.0 else -pw), r * pw / ab
+        elif self.smooth:
+            D1, dD1 = self.l1 * ey + self.l2 * ey * ab, self.l1 + 2.0 * self.l2 * ab
+        else:
+            D1, dD1 = ey, 1.0
+        ab = abs(ez)
+        if ab > eps:
+            pw = ab**r
+            D2, dD2 = (pw if ez > 0.0 else -pw), r * pw / ab
+        elif self.smooth:
+            D2, dD2 = self.l1 * ez + self.l2 * ez * ab, self.l1 + 2.0 * self.l2 * ab
+        else:
+            D2, dD2 = ez, 1.0
+        g1, g2, g1z, g2z = self._g12
+        # manifold terms gamma1 e + gamma2 Delta(e), also the rate output's right-hand side
+        P0, P1, P2 = g1 * ex, g1 * ey, g1z * ez
+        Q0, Q1, Q2 = g2 * D0, g2 * D1, g2z * D2
+        m0, m1, m2 = P0 + Q0, P1 + Q1, P2 + Q2
+        s0 = a * we0 + (cy * we2 - cz * we1) + P0 + Q0  # eq. 32, 33
+        s1 = a * we1 + (cz * we0 - cx * we2) + P1 + Q1
+        s2 = a * we2 + (cx * we1 - cy * we0) + P2 + Q2
+        K = self.K_hat
+        sw_kind = self._switch
+        if sw_kind == "tanh":  # D7 (the common case inline; sw1 handles the others)
+            k_phi = self._k_phi
+            sw0, sw1, sw2 = math.tanh(s0 * k_phi), math.tanh(s1 * k_phi), math.tanh(s2 * k_phi)
+        else:
+            phi = g.phi
+            sw0, sw1, sw2 = _sw1(s0, sw_kind, phi), _sw1(s1, sw_kind, phi), _sw1(s2, sw_kind, phi)
         mu1 = g.mu1
-        rhs = (
-            -0.5 * (e0_dot * we[0] + edw[0]) - (g1 + g2 * dD0) * e_dot[0] - mu1 * s[0] - K[0] * sw[0],
-            -0.5 * (e0_dot * we[1] + edw[1]) - (g1 + g2 * dD1) * e_dot[1] - mu1 * s[1] - K[1] * sw[1],
-            -0.5 * (e0_dot * we[2] + edw[2]) - (g1z + g2z * dD2) * e_dot[2] - mu1 * s[2] - K[2] * sw[2],
-        )
+        bx = -0.5 * (e0_dot * we0 + (ed1 * we2 - ed2 * we1)) - (g1 + g2 * dD0) * ed0 - mu1 * s0 - K[0] * sw0
+        by = -0.5 * (e0_dot * we1 + (ed2 * we0 - ed0 * we2)) - (g1 + g2 * dD1) * ed1 - mu1 * s1 - K[1] * sw1
+        bz = -0.5 * (e0_dot * we2 + (ed0 * we1 - ed1 * we0)) - (g1z + g2z * dD2) * ed2 - mu1 * s2 - K[2] * sw2
         # M^-1 b in closed form (see solve_M), shared by the two solves below
-        cx, cy, cz = c
         aa = a * a
         kM = 1.0 / (a * (aa + cx * cx + cy * cy + cz * cz))
-        bx, by, bz = rhs
         cb = cx * bx + cy * by + cz * bz
-        wed = (kM * (aa * bx + cb * cx - a * (cy * bz - cz * by)),
-               kM * (aa * by + cb * cy - a * (cz * bx - cx * bz)),
-               kM * (aa * bz + cb * cz - a * (cx * by - cy * bx)))
-        wJw = _cross(w, (Jx * w[0], Jy * w[1], Jz * w[2]))
-        wxd = _cross(we, wdb)
-        tau = [wJw[0] + Jx * (-wxd[0] + wddb[0] + wed[0]),  # D4
-               wJw[1] + Jy * (-wxd[1] + wddb[1] + wed[1]),
-               wJw[2] + Jz * (-wxd[2] + wddb[2] + wed[2])]
+        wed0 = kM * (aa * bx + cb * cx - a * (cy * bz - cz * by))
+        wed1 = kM * (aa * by + cb * cy - a * (cz * bx - cx * bz))
+        wed2 = kM * (aa * bz + cb * cz - a * (cx * by - cy * bx))
+        Jw0, Jw1, Jw2 = Jx * w0, Jy * w1, Jz * w2
+        tau0 = (w1 * Jw2 - w2 * Jw1) + Jx * (-(we1 * wdb2 - we2 * wdb1) + wddb0 + wed0)  # D4
+        tau1 = (w2 * Jw0 - w0 * Jw2) + Jy * (-(we2 * wdb0 - we0 * wdb2) + wddb1 + wed1)
+        tau2 = (w0 * Jw1 - w1 * Jw0) + Jz * (-(we0 * wdb1 - we1 * wdb0) + wddb2 + wed2)
         torque_clamped = False
-        if self.tau_max is not None:
-            for i in range(3):
-                if abs(tau[i]) > self.tau_max[i]:
-                    tau[i] = math.copysign(self.tau_max[i], tau[i])
-                    torque_clamped = True
+        tau_max = self.tau_max
+        if tau_max is not None:
+            if abs(tau0) > tau_max[0]:
+                tau0, torque_clamped = math.copysign(tau_max[0], tau0), True
+            if abs(tau1) > tau_max[1]:
+                tau1, torque_clamped = math.copysign(tau_max[1], tau1), True
+            if abs(tau2) > tau_max[2]:
+                tau2, torque_clamped = math.copysign(tau_max[2], tau2), True
         # rates output: the rate that puts the state on the manifold s = 0
-        bx, by, bz = g1 * ex + g2 * D0, g1 * ey + g2 * D1, g1z * ez + g2z * D2
-        cb = cx * bx + cy * by + cz * bz
-        ws = (kM * (aa * bx + cb * cx - a * (cy * bz - cz * by)),
-              kM * (aa * by + cb * cy - a * (cz * bx - cx * bz)),
-              kM * (aa * bz + cb * cz - a * (cx * by - cy * bx)))
-        rate_cmd = (wdb[0] - ws[0], wdb[1] - ws[1], wdb[2] - ws[2])
+        cb = cx * m0 + cy * m1 + cz * m2
+        rc0 = wdb0 - kM * (aa * m0 + cb * cx - a * (cy * m2 - cz * m1))
+        rc1 = wdb1 - kM * (aa * m1 + cb * cy - a * (cz * m0 - cx * m2))
+        rc2 = wdb2 - kM * (aa * m2 + cb * cz - a * (cx * m1 - cy * m0))
         # adaptation (eq. ad1): every K_hat_i grows with ||s||; D8 dead zone and clamp
-        ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+        ns = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         K_clamped = False
         if ns > g.dead_zone:
             inc = dt_s * g.lambda_ * ns
-            for i in range(3):
+            K_max = g.K_max
+            for i in (0, 1, 2):
                 k = K[i] + inc
-                if k > g.K_max:
-                    k, K_clamped = g.K_max, True
+                if k > K_max:
+                    k, K_clamped = K_max, True
                 K[i] = k
-        finite = math.isfinite(tau[0] + tau[1] + tau[2] + rate_cmd[0] + rate_cmd[1] + rate_cmd[2])
-        return AttitudeOutput(np.array(tau), np.array(rate_cmd), e0, np.array(e), we, np.array(s),
-                              np.array(K), K_clamped, torque_clamped, finite)
+        finite = math.isfinite(tau0 + tau1 + tau2 + rc0 + rc1 + rc2)
+        return ((tau0, tau1, tau2), (rc0, rc1, rc2), e0, (ex, ey, ez), (we0, we1, we2), (s0, s1, s2),
+                K_clamped, torque_clamped, finite)

@@ -27,6 +27,10 @@ class DesiredRateFilter:
         self.wn = wn_rad_s
         self.zeta = zeta
         self._dt = None
+        self._phi = None
+        self._wn2 = wn_rad_s * wn_rad_s
+        self._c = 2.0 * zeta * wn_rad_s
+        self._k_v = self._c / self._wn2
         self.reset()
 
     def reset(self) -> None:
@@ -56,34 +60,59 @@ class DesiredRateFilter:
 
     def update(self, q_d, dt_s: float) -> tuple[tuple, tuple]:
         """(w_d, w_d_dot) as tuples of floats [rad/s, rad/s^2], body frame of q_d."""
-        qd_in = q_d.tolist() if isinstance(q_d, np.ndarray) else list(q_d)
-        if self.q is None:
+        return self.step_raw(q_d.tolist() if isinstance(q_d, np.ndarray) else list(q_d), dt_s)
+
+    def step_raw(self, qd_in: list, dt_s: float) -> tuple[tuple, tuple]:
+        """``update`` for q_d given as a list of 4 floats (kept by the filter: pass a fresh one)."""
+        q = self.q
+        if q is None:
             self.q = qd_in
             self.u_prev = qd_in
             return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-        q = self.q
-        if qd_in[0] * q[0] + qd_in[1] * q[1] + qd_in[2] * q[2] + qd_in[3] * q[3] < 0.0:
-            qd_in = [-a for a in qd_in]  # same attitude: keep the filter's hemisphere
+        u0, u1, u2, u3 = qd_in
+        if u0 * q[0] + u1 * q[1] + u2 * q[2] + u3 * q[3] < 0.0:
+            u0, u1, u2, u3 = -u0, -u1, -u2, -u3  # same attitude: keep the filter's hemisphere
+            qd_in = [u0, u1, u2, u3]
         if dt_s <= 0.0:
             return _rate_of(q, self.q_dot), (0.0, 0.0, 0.0)
-        p00, p01, p10, p11 = self._transition(dt_s)
-        wn2, c = self.wn * self.wn, 2.0 * self.zeta * self.wn
+        p00, p01, p10, p11 = self._phi if dt_s == self._dt else self._transition(dt_s)
+        wn2, c, k_v = self._wn2, self._c, self._k_v
         # The input ramps from the previous q_d to this one over the step (first-order hold;
         # a held input would make q_f'' a sawtooth biased by wn^2 |q_d'| dt / 2). For a ramp
         # u = u0 + v t, y = q_f - u + c v / wn^2 obeys the homogeneous equation.
-        k_v = c / wn2
+        # (The four components unrolled; each is y, yd -> Phi (y, yd).)
         inv_dt = 1.0 / dt_s
-        qn, qv, qa = [], [], []
-        for qi, qdi, u0, u1 in zip(q, self.q_dot, self.u_prev, qd_in):
-            v = (u1 - u0) * inv_dt
-            y, yd = qi - u0 + k_v * v, qdi - v
-            y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
-            qni, qvi = y + u1 - k_v * v, yd + v
-            qn.append(qni)
-            qv.append(qvi)
-            qa.append(wn2 * (u1 - qni) - c * qvi)
-        self.q, self.q_dot, self.u_prev = qn, qv, qd_in
-        return _rate_of(qn, qv), _rate_of(qn, qa)
+        qd0, qd1, qd2, qd3 = self.q_dot
+        o0, o1, o2, o3 = self.u_prev
+        v = (u0 - o0) * inv_dt
+        y, yd = q[0] - o0 + k_v * v, qd0 - v
+        y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
+        n0, r0 = y + u0 - k_v * v, yd + v
+        a0 = wn2 * (u0 - n0) - c * r0
+        v = (u1 - o1) * inv_dt
+        y, yd = q[1] - o1 + k_v * v, qd1 - v
+        y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
+        n1, r1 = y + u1 - k_v * v, yd + v
+        a1 = wn2 * (u1 - n1) - c * r1
+        v = (u2 - o2) * inv_dt
+        y, yd = q[2] - o2 + k_v * v, qd2 - v
+        y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
+        n2, r2 = y + u2 - k_v * v, yd + v
+        a2 = wn2 * (u2 - n2) - c * r2
+        v = (u3 - o3) * inv_dt
+        y, yd = q[3] - o3 + k_v * v, qd3 - v
+        y, yd = p00 * y + p01 * yd, p10 * y + p11 * yd
+        n3, r3 = y + u3 - k_v * v, yd + v
+        a3 = wn2 * (u3 - n3) - c * r3
+        self.q, self.q_dot, self.u_prev = [n0, n1, n2, n3], [r0, r1, r2, r3], qd_in
+        # _rate_of(q_f, q_f') and _rate_of(q_f, q_f''), sharing 2 / |q_f|^2
+        k = 2.0 / (n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+        return ((k * (n0 * r1 - n1 * r0 - n2 * r3 + n3 * r2),
+                 k * (n0 * r2 + n1 * r3 - n2 * r0 - n3 * r1),
+                 k * (n0 * r3 - n1 * r2 + n2 * r1 - n3 * r0)),
+                (k * (n0 * a1 - n1 * a0 - n2 * a3 + n3 * a2),
+                 k * (n0 * a2 + n1 * a3 - n2 * a0 - n3 * a1),
+                 k * (n0 * a3 - n1 * a2 + n2 * a1 - n3 * a0)))
 
 
 def _rate_of(q, q_dot) -> np.ndarray:
@@ -132,6 +161,8 @@ class Cascade:
                                              min(v.thrust_max_n, self.curve.thrust_max_n))
         self.attitude = AFTSMC(cfg.attitude, v.inertia_kg_m2)
         self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
+        self._rate_ff = cfg.attitude.rate_ff
+        self._curve_max, self._curve_k = self.curve.thrust_max_n, self.curve.factor
         self.reset()
 
     def reset(self) -> None:
@@ -148,37 +179,36 @@ class Cascade:
         if not (math.isfinite(state.t_s + dt_s + sum(p) + sum(v) + sum(q) + sum(w) + sum(pd) + sum(vd) + sum(ad))
                 and dt_s >= 0.0):
             return self._invalid()
-        pos = self.position.update_floats(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s)
-        mode = self.cfg.attitude.rate_ff
+        # The three stages on floats (their raw steps: no arrays, no NamedTuples in between);
+        # the arrays of the output are built once at the end.
+        position = self.position
+        (F, _b3, q_d, _U, f, e_p, e_v, tilt_c, thrust_c, n_hat_c,
+         bias_c) = position.step_raw(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s)
+        mode = self._rate_ff
         if mode == "filter":
-            w_d, w_d_dot = self.rate_filter.update(pos.q_d_wxyz, dt_s)
+            w_d, w_d_dot = self.rate_filter.step_raw(list(q_d), dt_s)
         elif mode == "flat":
             yaw = ref.yaw_rad if self.cfg.position.yaw_deg is None else math.radians(self.cfg.position.yaw_deg)
-            w_d, w_d_dot = flat_rates(self.position.mass_kg, pos.force_ned_n, ref, yaw)
+            w_d, w_d_dot = flat_rates(position.mass_kg, f, ref, yaw)
+            w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
         else:
             w_d, w_d_dot = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-        att = self.attitude.update(q, w, pos.q_d_wxyz, w_d, w_d_dot, dt_s)
-        if not (att.finite and math.isfinite(pos.thrust_n)):
+        att = self.attitude
+        tau, rate_cmd, e0, e, _we, s_, K_c, torque_c, finite = att.step_raw(
+            q[0], q[1], q[2], q[3], q_d[0], q_d[1], q_d[2], q_d[3], w, w_d, w_d_dot, dt_s)
+        if not (finite and math.isfinite(F)):
             return self._invalid()
-        out = ControlOutput(
-            valid=True,
-            thrust_n=pos.thrust_n,
-            thrust_norm=self.curve.to_norm(pos.thrust_n),
-            torque_frd_nm=att.torque_frd_nm,
-            rate_cmd_frd_rad_s=att.rate_cmd_frd_rad_s,
-            q_d_wxyz=pos.q_d_wxyz,
-            e_pos_ned_m=pos.e_pos_ned_m,
-            e_vel_ned_m_s=pos.e_vel_ned_m_s,
-            e_att=att.e,
-            e0=att.e0,
-            s=att.s,
-            K_hat=att.K_hat,
-            n_hat=pos.n_hat,
-            d_hat=pos.d_hat,
-            w_d_frd_rad_s=np.array(w_d),
-            limits=Limits(pos.tilt_clamped, pos.thrust_clamped, pos.n_hat_clamped, att.K_hat_clamped,
-                          pos.bias_clamped, att.torque_clamped),
-        )
+        # thrust_norm: ThrustCurve.to_norm, inlined with its constants
+        fn = min(max(F / self._curve_max, 0.0), 1.0)
+        k = self._curve_k
+        if k >= 1e-9:
+            fn = min((-(1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * fn)) / (2.0 * k), 1.0)
+        # one array for all the vectors of the output, handed out as views (read-only by contract)
+        buf = np.array((*tau, *rate_cmd, *q_d, *e_p, *e_v, *e, *s_, *att.K_hat, *position.n_hat,
+                        *position.d_hat, *w_d))
+        out = ControlOutput(True, F, fn, buf[0:3], buf[3:6], buf[6:10], buf[10:13], buf[13:16],
+                            buf[16:19], e0, buf[19:22], buf[22:25], buf[25:28], buf[28:31], buf[31:34],
+                            Limits(tilt_c, thrust_c, n_hat_c, K_c, bias_c, torque_c))
         self.last = out
         return out
 

@@ -73,6 +73,18 @@ class AdaptiveBackstepping:
         self.yaw_override = None if gains.yaw_deg is None else math.radians(gains.yaw_deg)
         self.cos_tilt_max = math.cos(gains.tilt_max_rad)
         self.sin_tilt_max = math.sin(gains.tilt_max_rad)
+        # constants of the step, flattened once (the gains are frozen; a new config is a new object)
+        self._m = self.m
+        self._neg_m = tuple(-m for m in self.m)
+        self._paper = gains.law == "paper"
+        self._k_ep = tuple(-m * m if self._paper else -(1.0 - m * m) for m in self.m)
+        self._bias = gains.bias_enabled
+        self._bias_max = gains.bias_max_m_s2
+        self._n_max = gains.n_max
+        self._dead_zone = gains.dead_zone_m_s
+        self._thrust_min = gains.thrust_min_n
+        self._projection = gains.thrust_projection
+        self._projection_min_frac = gains.thrust_projection_min_frac
         self.reset()
 
     def reset(self) -> None:
@@ -87,71 +99,112 @@ class AdaptiveBackstepping:
 
     def update_floats(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float) -> PositionOutput:
         """One step on Python floats per axis (faster than numpy for 3-vectors in CPython)."""
-        g = self.g
-        paper = g.law == "paper"
-        bias = g.bias_enabled
-        dz = g.dead_zone_m_s
-        n_hat, d_hat = self.n_hat, self.d_hat
-        e_p, e_v, U = [0.0] * 3, [0.0] * 3, [0.0] * 3
+        (F, b3, q_d, U, f, e_p, e_v, tilt_clamped, thrust_clamped, n_hat_clamped,
+         bias_clamped) = self.step_raw(p, v, q_wxyz, pd, vd, ad, yaw_ref_rad, dt_s)
+        return PositionOutput(F, b3, np.array(q_d), U, f, np.array(e_p), np.array(e_v),
+                              np.array(self.n_hat), np.array(self.d_hat), tilt_clamped, thrust_clamped,
+                              n_hat_clamped, bias_clamped)
+
+    def step_raw(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float) -> tuple:
+        """``update_floats`` without building arrays: (F, b3, q_d, U, f, e_p, e_v, tilt_clamped,
+        thrust_clamped, n_hat_clamped, bias_clamped), vectors as tuples of floats; the estimates
+        are left in ``self.n_hat`` / ``self.d_hat``. The hot path of the cascade: the three axes
+        are unrolled and the gain products precomputed (same operations, same rounding)."""
+        n_hat = self.n_hat
+        n0, n1, n2 = n_hat
+        m0, m1, m2 = self._m
+        nm0, nm1, nm2 = self._neg_m
+        ep0 = p[0] - pd[0]  # eq. 9
+        ep1 = p[1] - pd[1]
+        ep2 = p[2] - pd[2]
+        ev0 = v[0] - (nm0 * ep0 + vd[0])  # eq. 13, 15
+        ev1 = v[1] - (nm1 * ep1 + vd[1])
+        ev2 = v[2] - (nm2 * ep2 + vd[2])
+        k0, k1, k2 = self._k_ep
+        if self._paper:  # Step 4 (D5): -m^2 e_p - n_hat e_v + a_d
+            u0 = k0 * ep0 - n0 * ev0 + ad[0]
+            u1 = k1 * ep1 - n1 * ev1 + ad[1]
+            u2 = k2 * ep2 - n2 * ev2 + ad[2]
+        else:  # exact backstepping: -(1 - m^2) e_p - (m + n_hat) e_v + a_d
+            u0 = k0 * ep0 - (m0 + n0) * ev0 + ad[0]
+            u1 = k1 * ep1 - (m1 + n1) * ev1 + ad[1]
+            u2 = k2 * ep2 - (m2 + n2) * ev2 + ad[2]
+        bias = self._bias
+        if bias:  # D11
+            d_hat = self.d_hat
+            u0 -= d_hat[0]
+            u1 -= d_hat[1]
+            u2 -= d_hat[2]
+        # eq. ad1p, explicit Euler; D8 dead zone and clamp
         n_hat_clamped = False
-        n_max = g.n_max
-        gains_m, eta = self.m, self.eta
-        for i in (0, 1, 2):
-            m = gains_m[i]
-            ep = p[i] - pd[i]  # eq. 9
-            ev = v[i] - (-m * ep + vd[i])  # eq. 13, 15
-            if paper:
-                u = -m * m * ep - n_hat[i] * ev + ad[i]  # Step 4 (D5)
-            else:
-                u = -(1.0 - m * m) * ep - (m + n_hat[i]) * ev + ad[i]  # exact backstepping
-            if bias:
-                u -= d_hat[i]  # D11
-            e_p[i], e_v[i], U[i] = ep, ev, u
-            if dz <= 0.0 or abs(ev) > dz:  # eq. ad1p, explicit Euler; D8 dead zone
-                n = n_hat[i] + dt_s * eta[i] * ev * ev
-                if n > n_max:  # D8 clamp
-                    n, n_hat_clamped = n_max, True
-                n_hat[i] = n
+        n_max, dz = self._n_max, self._dead_zone
+        e0_, e1_, e2_ = self.eta
+        if dz <= 0.0 or abs(ev0) > dz:
+            n = n0 + dt_s * e0_ * ev0 * ev0
+            if n > n_max:
+                n, n_hat_clamped = n_max, True
+            n_hat[0] = n
+        if dz <= 0.0 or abs(ev1) > dz:
+            n = n1 + dt_s * e1_ * ev1 * ev1
+            if n > n_max:
+                n, n_hat_clamped = n_max, True
+            n_hat[1] = n
+        if dz <= 0.0 or abs(ev2) > dz:
+            n = n2 + dt_s * e2_ * ev2 * ev2
+            if n > n_max:
+                n, n_hat_clamped = n_max, True
+            n_hat[2] = n
         bias_clamped = False
         if bias:
             bg = self.bias_gamma
-            d = [d_hat[0] + dt_s * bg[0] * e_v[0], d_hat[1] + dt_s * bg[1] * e_v[1], d_hat[2] + dt_s * bg[2] * e_v[2]]
+            d = [d_hat[0] + dt_s * bg[0] * ev0, d_hat[1] + dt_s * bg[1] * ev1, d_hat[2] + dt_s * bg[2] * ev2]
             nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            if nd > g.bias_max_m_s2:  # projection onto the ball |d_hat| <= d_max
-                d = [x * (g.bias_max_m_s2 / nd) for x in d]
+            bmax = self._bias_max
+            if nd > bmax:  # projection onto the ball |d_hat| <= d_max
+                d = [x * (bmax / nd) for x in d]
                 bias_clamped = True
             self.d_hat = d
 
         mass = self.mass_kg
-        f = (-mass * U[0], -mass * U[1], mass * (self.gravity - U[2]))  # D1: f = m (g e3 - U), NED
-        F = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        f0, f1, f2 = -mass * u0, -mass * u1, mass * (self.gravity - u2)  # D1: f = m (g e3 - U), NED
+        F = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
         tilt_clamped = thrust_clamped = False
         if F < 1e-6:
-            b3 = (0.0, 0.0, 1.0)
+            b0, b1, b2 = 0.0, 0.0, 1.0
             tilt_clamped = True
         else:
-            b3 = (f[0] / F, f[1] / F, f[2] / F)
-        if b3[2] < self.cos_tilt_max:
+            b0, b1, b2 = f0 / F, f1 / F, f2 / F
+        cos_tilt = self.cos_tilt_max
+        if b2 < cos_tilt:
             # Keep the horizontal direction, limit the angle to tilt_max; keep the vertical
             # force when it points up (altitude first), else fall back to the minimum thrust.
-            h = math.hypot(b3[0], b3[1])
+            h = math.hypot(b0, b1)
             if h > 1e-9:
                 k = self.sin_tilt_max / h
-                b3 = (k * b3[0], k * b3[1], self.cos_tilt_max)
+                b0, b1, b2 = k * b0, k * b1, cos_tilt
             else:
-                b3 = (0.0, 0.0, 1.0)
-            F = f[2] / self.cos_tilt_max if f[2] > 0.0 else g.thrust_min_n
+                b0, b1, b2 = 0.0, 0.0, 1.0
+            F = f2 / cos_tilt if f2 > 0.0 else self._thrust_min
             tilt_clamped = True
-        if g.thrust_projection:  # D13: only the part of f along the current body z
+        if self._projection:  # D13: only the part of f along the current body z
             w, x, y, z = q_wxyz
             bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
-            F = max(f[0] * bz[0] + f[1] * bz[1] + f[2] * bz[2], g.thrust_projection_min_frac * F)
-        if F < g.thrust_min_n:
-            F, thrust_clamped = g.thrust_min_n, True
+            F = max(f0 * bz[0] + f1 * bz[1] + f2 * bz[2], self._projection_min_frac * F)
+        if F < self._thrust_min:
+            F, thrust_clamped = self._thrust_min, True
         elif F > self.thrust_max_n:
             F, thrust_clamped = self.thrust_max_n, True
         yaw = yaw_ref_rad if self.yaw_override is None else self.yaw_override
-        q_d = attitude_from_b3_yaw(b3, yaw)
-        return PositionOutput(F, b3, q_d, tuple(U), f, np.array(e_p), np.array(e_v),
-                              np.array(n_hat), np.array(self.d_hat), tilt_clamped, thrust_clamped,
-                              n_hat_clamped, bias_clamped)
+        # q_d from b3 and the yaw (attitude_from_b3_yaw, inlined)
+        if yaw == 0.0:
+            t0 = math.sqrt(max(0.5 * (1.0 + b2), 0.0))
+            q_d = (t0, -b1 / (2.0 * t0), b0 / (2.0 * t0), 0.0)
+        else:
+            c, s = math.cos(yaw), math.sin(yaw)
+            t0 = math.sqrt(max(0.5 * (1.0 + b2), 0.0))
+            t1 = -(-s * b0 + c * b1) / (2.0 * t0)
+            t2 = (c * b0 + s * b1) / (2.0 * t0)
+            ch, sh = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+            q_d = (ch * t0, ch * t1 - sh * t2, ch * t2 + sh * t1, sh * t0)
+        return (F, (b0, b1, b2), q_d, (u0, u1, u2), (f0, f1, f2), (ep0, ep1, ep2), (ev0, ev1, ev2),
+                tilt_clamped, thrust_clamped, n_hat_clamped, bias_clamped)
