@@ -4,8 +4,10 @@
 
 For each loop rate: `offboard demo --json` (the vehicle as a subprocess, real sockets), then
 the period jitter p50/p99/max, missed deadlines, overruns and telemetry-to-command latency
-that the loop measured. Also a bare sleep loop at the same rate in this process, as the
-machine's own floor measured in the same run (the ratio column is loop p99 / floor p99).
+that the loop measured. Also a bare sleep loop at the same rate in this process, with the
+same scheduling policy as the loop's (``--realtime``, passed to the demo; default ``auto``:
+SCHED_FIFO where permitted), as the machine's own floor measured in the same run (the ratio
+column is loop p99 / floor p99).
 """
 
 from __future__ import annotations
@@ -19,7 +21,14 @@ import time
 import numpy as np
 
 
-def bare_sleep_p99_ms(rate_hz: float, seconds: float = 5.0) -> float:
+def bare_sleep_p99_ms(rate_hz: float, seconds: float = 5.0, priority: int = 0) -> float:
+    from offboard.rt import realtime
+
+    with realtime(priority, "--realtime"):
+        return _bare_sleep_p99_ms(rate_hz, seconds)
+
+
+def _bare_sleep_p99_ms(rate_hz: float, seconds: float) -> float:
     period = 1.0 / rate_hz
     t0 = time.monotonic()
     late = []
@@ -36,14 +45,20 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--rates", default="100,250,500")
     ap.add_argument("--output", default="rates", choices=("rates", "attitude", "torque"))
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
+    ap.add_argument("--realtime", default="auto", help="passed to `offboard demo --realtime` (auto, off, PRIO)")
     args = ap.parse_args()
-    print(f"offboard loop vs bundled vehicle, {args.duration:g} s of trajectory, output {args.output}")
+    from offboard.cli_fly import realtime_priorities
+
+    prio, _ = realtime_priorities(args.realtime, lambda s: print(s, file=sys.stderr))
+    print(f"offboard loop vs bundled vehicle ({args.autopilot}), {args.duration:g} s of trajectory, "
+          f"output {args.output}, loop and floor at {'SCHED_FIFO %d' % prio if prio else 'SCHED_OTHER'}")
     print(f"  {'rate':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'missed':>7} {'overrun':>8} "
           f"{'lat p50':>8} {'lat p99':>8} {'floor p99':>10} {'ratio':>6}")
     for rate in (float(r) for r in args.rates.split(",")):
-        floor = bare_sleep_p99_ms(rate)
+        floor = bare_sleep_p99_ms(rate, priority=prio)
         cmd = [sys.executable, "-m", "offboard", "demo", "--json", "--duration", str(args.duration),
-               "--output", args.output, "--set", f"controller.rate_hz={rate:g}", "--out", f"out/bench_loop_{rate:g}"]
+               "--output", args.output, "--autopilot", args.autopilot, "--realtime", args.realtime, "--set", f"controller.rate_hz={rate:g}", "--out", f"out/bench_loop_{rate:g}"]
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         try:
             lp = json.loads(p.stdout)["loop"]
