@@ -14,11 +14,12 @@ position:
   n_max: 20.0                      # D8
   dead_zone_m_s: 0.02              # D8
   bias_enabled: true               # D11
-  bias_gamma: [0.5, 0.5, 0.8]
+  bias_gamma: [1.0, 1.0, 1.5]      # with D14 (the faster bias no longer drives a saturation limit cycle)
   bias_max_m_s2: 3.0
   tilt_max_deg: 45.0
   thrust_min_n: 1.0
   thrust_projection: true          # D13
+  anti_windup: true                # D14: n_hat held while tilt/thrust/rotors saturate
 
 attitude:
   delta: smooth                    # D6
@@ -33,6 +34,7 @@ attitude:
   K_hat0: [0.5, 0.5, 0.5]
   K_max: 10.0                      # D8
   dead_zone: 0.02                  # D8
+  anti_windup: true                # D14: K_hat held while the rotors saturate
   rate_ff: filter                  # D12
 
 sim:

@@ -60,6 +60,9 @@ class PositionGains:
     n_max: float = _f(100.0, gt=0.0)  # D8 clamp
     dead_zone_m_s: float = _f(0.0, ge=0.0)  # D8: adapt only while |e_v| > this
     bias_enabled: bool = False  # D11
+    # D14 (ours): n_hat does not grow while the last step hit the tilt or thrust clamp or
+    # asked the rotors for a wrench they cannot make (adaptation anti-windup)
+    anti_windup: bool = False
     bias_gamma: Vec3 = _f((0.5, 0.5, 0.5), ge=0.0)  # d_hat_dot = gamma_d e_v [1/s]
     bias_max_m_s2: float = _f(3.0, ge=0.0)  # |d_hat| <= this
     yaw_deg: Optional[float] = None  # D9: None = the trajectory's yaw
@@ -93,6 +96,9 @@ class AttitudeGains:
     K_hat0: Vec3 = _f((0.1, 0.1, 0.1), ge=0.0)
     K_max: float = _f(50.0, gt=0.0)  # D8 clamp
     dead_zone: float = _f(0.0, ge=0.0)  # D8: adapt only while |s_i| > this
+    # D14 (ours): K_hat does not grow while the last step asked the rotors (the vehicle's
+    # allocation, offboard.allocation) for a wrench they cannot make
+    anti_windup: bool = False
     rate_ff: Literal["filter", "flat", "none"] = "filter"  # D12
     filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d
     filter_zeta: float = _f(1.0, gt=0.0)

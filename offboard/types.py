@@ -49,6 +49,7 @@ class Limits(NamedTuple):
     K_hat_clamped: bool = False
     bias_clamped: bool = False
     torque_clamped: bool = False
+    rotors_saturated: bool = False  # the wrench asked for needs a rotor speed outside its range
 
 
 @dataclass(slots=True)  # not frozen: built every cycle and a frozen init costs 2 us; read-only by contract

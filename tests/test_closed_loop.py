@@ -84,6 +84,21 @@ def test_default_preset_recovers_from_nearly_upside_down_with_motor_limits(rpy):
     assert r.figures.saturated_fraction > 0.0  # the rotor limits were really in play
 
 
+@pytest.mark.slow
+def test_D14_anti_windup_keeps_a_light_vehicle_out_of_a_saturation_limit_cycle():
+    """A Monte Carlo draw of `offboard compare` (paper scenario, seed 0, draw 3): plant 17 %
+    lighter and 13 % more inertia than the controller's model, 23 deg roll, 0.9 m off, rotor
+    limits. Without D14 K_hat and n_hat wind up against the rotor limits and it never settles."""
+    draw = ["sim.initial.pos_ned_m=[-0.568819, 0.286119, -1.71252]", "sim.initial.vel_ned_m_s=[0.1886, -0.324178, -0.216762]",
+            "sim.initial.rpy_deg=[23.4165, -16.3705, 7.39123]", "sim.plant_mass_scale=0.833606",
+            "sim.plant_inertia_scale=1.13306", "sim.force_disturbance_ned_n=[0.35738, -1.20832, 0.0]", "sim.seed=3"]
+    on = run_closed_loop(load_config(DEFAULT, draw), duration_s=30.0).figures
+    off = run_closed_loop(load_config(DEFAULT, draw + ["attitude.anti_windup=false", "position.anti_windup=false"]),
+                          duration_s=30.0).figures
+    assert on.pos_rmse_settled_m < 0.03 and on.att_err_max_settled < 0.05 and not on.nan and on.ground_contacts == 0
+    assert off.pos_rmse_settled_m > 0.5 and off.saturated_fraction > 0.5
+
+
 def test_paper_bias_extension_removes_the_altitude_offset():
     base = ["sim.settle_time_s=30"]
     off = run_closed_loop(load_config(PAPER, base), duration_s=45.0).figures

@@ -336,6 +336,57 @@ def test_D8_K_hat_grows_with_norm_s_and_clamps():
     np.testing.assert_allclose(out.K_hat, [1.0, 2.0, 3.0])
 
 
+def _rotor_speeds_sq(v: VehicleParams, thrust_n: float, torque: np.ndarray) -> np.ndarray:
+    """w^2 that makes the wrench, by numpy's solver on the allocation matrix (independent of
+    the cascade's float rows)."""
+    from offboard.allocation import allocation_matrix
+
+    return np.linalg.solve(allocation_matrix(v), np.array([thrust_n, *torque]))
+
+
+def test_D14_rotors_saturated_flag_matches_the_allocation():
+    v = VehicleParams()
+    c = Cascade(Config(vehicle=v))
+    rng = np.random.default_rng(3)
+    lo, hi = v.rotor_speed_min_rad_s ** 2, v.rotor_speed_max_rad_s ** 2
+    seen = set()
+    for _ in range(300):
+        k = rng.uniform(0.0, 1.0) ** 3  # from near hover to far off
+        q = np.array([1.0, *rng.normal(0, k, 3)])
+        st = VehicleState(0.0, rng.normal(0, k, 3), rng.normal(0, k, 3), q / np.linalg.norm(q), rng.normal(0, k, 3))
+        c.reset()
+        out = c.update(st, ref_at(p=rng.normal(0, k, 3)), 0.01)
+        w2 = _rotor_speeds_sq(v, out.thrust_n, out.torque_frd_nm)
+        expected = bool((w2 < lo).any() or (w2 > hi).any())
+        assert out.limits.rotors_saturated == expected
+        seen.add(expected)
+    assert seen == {True, False}  # both cases were exercised
+
+
+@pytest.mark.parametrize("anti_windup", [False, True])
+def test_D14_K_hat_and_n_hat_held_while_the_rotors_saturate(anti_windup):
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, attitude=dataclasses.replace(cfg.attitude, anti_windup=anti_windup, dead_zone=0.0),
+                              position=dataclasses.replace(cfg.position, anti_windup=anti_windup, dead_zone_m_s=0.0))
+    c = Cascade(cfg)
+    # 120 deg of roll error and a velocity error: the torque asked for is far beyond the rotors
+    q = np.array([math.cos(math.radians(60)), math.sin(math.radians(60)), 0.0, 0.0])
+    st = VehicleState(0.0, np.zeros(3), np.array([1.0, -1.0, 0.5]), q, np.zeros(3))
+    first = c.update(st, ref_at(), 0.01)
+    assert first.limits.rotors_saturated
+    K1, n1 = first.K_hat.copy(), first.n_hat.copy()
+    second = c.update(st, ref_at(), 0.01)
+    if anti_windup:  # held on the step after a saturated one
+        np.testing.assert_array_equal(second.K_hat, K1)
+        np.testing.assert_array_equal(second.n_hat, n1)
+    else:  # the paper's laws: K_hat grows by lambda ||s|| dt, n_hat by eta e_v^2 dt
+        inc = 0.01 * cfg.attitude.lambda_ * np.linalg.norm(second.s)
+        np.testing.assert_allclose(second.K_hat, np.minimum(K1 + inc, cfg.attitude.K_max))
+        assert (second.n_hat > n1).all()
+    # the bias estimate (D11) keeps integrating either way
+    assert not np.array_equal(second.d_hat, first.d_hat) or not cfg.position.bias_enabled
+
+
 # --- D12: desired rates -------------------------------------------------------------------------
 
 def test_D12_filter_recovers_a_constant_rate():

@@ -9,7 +9,8 @@ Steps 7 to 9 and 11, with the corrections of design/CONTROL.md (inner loop). Pur
     w_e_dot* = M^-1 (-1/2 (e0_dot I + [e_dot]x) w_e - gamma1 e_dot - gamma2 Delta'(e) e_dot
                      - mu1 s - K_hat sw(s))
     tau = w x J w - J [w_e]x R_e^T w_d + J R_e^T w_d_dot + J w_e_dot*          [D4]
-    K_hat_dot = lambda ||s||                          (eq. ad1; D8 clamp and dead zone)
+    K_hat_dot = lambda ||s||                          (eq. ad1; D8 clamp and dead zone;
+                                                       D14 held while the rotors saturate)
 """
 
 from __future__ import annotations
@@ -163,7 +164,8 @@ class AFTSMC:
         return AttitudeOutput(np.array(tau), np.array(rate_cmd), e0, np.array(e), we, np.array(s),
                               np.array(self.K_hat), K_clamped, torque_clamped, finite)
 
-    def step_raw(self, qw, qx, qy, qz, dw, dx, dy, dz, w, w_d, w_d_dot, dt_s: float) -> tuple:
+    def step_raw(self, qw, qx, qy, qz, dw, dx, dy, dz, w, w_d, w_d_dot, dt_s: float,
+                 hold_adaptation: bool = False) -> tuple:
         """``update`` on floats without building arrays: (tau, rate_cmd, e0, e, w_e, s,
         K_hat_clamped, torque_clamped, finite), vectors as tuples; K_hat is left in
         ``self.K_hat``. The hot path of the cascade: cross products, R_e^T and Delta inlined
@@ -273,10 +275,11 @@ class AFTSMC:
         rc0 = wdb0 - kM * (aa * m0 + cb * cx - a * (cy * m2 - cz * m1))
         rc1 = wdb1 - kM * (aa * m1 + cb * cy - a * (cz * m0 - cx * m2))
         rc2 = wdb2 - kM * (aa * m2 + cb * cz - a * (cx * m1 - cy * m0))
-        # adaptation (eq. ad1): every K_hat_i grows with ||s||; D8 dead zone and clamp
+        # adaptation (eq. ad1): every K_hat_i grows with ||s||; D8 dead zone and clamp;
+        # D14: not while the rotors are saturated (hold_adaptation, from the cascade)
         ns = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         K_clamped = False
-        if ns > g.dead_zone:
+        if ns > g.dead_zone and not hold_adaptation:
             inc = dt_s * g.lambda_ * ns
             K_max = g.K_max
             for i in (0, 1, 2):

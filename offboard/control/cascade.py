@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from offboard.allocation import ThrustCurve
+from offboard.allocation import ThrustCurve, allocation_matrix
 from offboard.control.attitude import AFTSMC
 from offboard.control.position import AdaptiveBackstepping, attitude_from_b3_yaw
 from offboard.geometry import q_conj, q_mul
@@ -163,6 +163,10 @@ class Cascade:
         self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
         self._rate_ff = cfg.attitude.rate_ff
         self._curve_max, self._curve_k = self.curve.thrust_max_n, self.curve.factor
+        # w^2 = A^-1 [F, tau] of the vehicle's rotors, rows as floats: is the wrench makeable?
+        self._alloc_rows = tuple(tuple(float(x) for x in row) for row in np.linalg.inv(allocation_matrix(v)))
+        self._w2_lo, self._w2_hi = v.rotor_speed_min_rad_s ** 2, v.rotor_speed_max_rad_s ** 2
+        self._aw_pos, self._aw_att = cfg.position.anti_windup, cfg.attitude.anti_windup
         self.reset()
 
     def reset(self) -> None:
@@ -170,6 +174,7 @@ class Cascade:
         self.attitude.reset()
         self.rate_filter.reset()
         self.last: ControlOutput | None = None
+        self._rotors_sat = self._pos_sat = False  # of the previous step (D14)
 
     def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
         # Inputs as Python floats once; a sum is finite only if every term is.
@@ -183,7 +188,8 @@ class Cascade:
         # the arrays of the output are built once at the end.
         position = self.position
         (F, _b3, q_d, _U, f, e_p, e_v, tilt_c, thrust_c, n_hat_c,
-         bias_c) = position.step_raw(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s)
+         bias_c) = position.step_raw(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s,
+                                     self._aw_pos and (self._pos_sat or self._rotors_sat))
         mode = self._rate_ff
         if mode == "filter":
             w_d, w_d_dot = self.rate_filter.step_raw(list(q_d), dt_s)
@@ -195,9 +201,21 @@ class Cascade:
             w_d, w_d_dot = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         att = self.attitude
         tau, rate_cmd, e0, e, _we, s_, K_c, torque_c, finite = att.step_raw(
-            q[0], q[1], q[2], q[3], q_d[0], q_d[1], q_d[2], q_d[3], w, w_d, w_d_dot, dt_s)
+            q[0], q[1], q[2], q[3], q_d[0], q_d[1], q_d[2], q_d[3], w, w_d, w_d_dot, dt_s,
+            self._aw_att and self._rotors_sat)
         if not (finite and math.isfinite(F)):
             return self._invalid()
+        # the rotor speeds this wrench needs (D14 holds the adaptation on the next step if
+        # one is out of range: growing a gain cannot help while the rotors are at a limit)
+        t0, t1, t2 = tau
+        lo, hi = self._w2_lo, self._w2_hi
+        rotors_sat = False
+        for a0, a1, a2, a3 in self._alloc_rows:
+            w2 = a0 * F + a1 * t0 + a2 * t1 + a3 * t2
+            if w2 < lo or w2 > hi:
+                rotors_sat = True
+                break
+        self._rotors_sat, self._pos_sat = rotors_sat, tilt_c or thrust_c
         # thrust_norm: ThrustCurve.to_norm, inlined with its constants
         fn = min(max(F / self._curve_max, 0.0), 1.0)
         k = self._curve_k
@@ -208,7 +226,7 @@ class Cascade:
                         *position.d_hat, *w_d))
         out = ControlOutput(True, F, fn, buf[0:3], buf[3:6], buf[6:10], buf[10:13], buf[13:16],
                             buf[16:19], e0, buf[19:22], buf[22:25], buf[25:28], buf[28:31], buf[31:34],
-                            Limits(tilt_c, thrust_c, n_hat_c, K_c, bias_c, torque_c))
+                            Limits(tilt_c, thrust_c, n_hat_c, K_c, bias_c, torque_c, rotors_sat))
         self.last = out
         return out
 

@@ -7,7 +7,7 @@ Per axis, NED:
     e_v = v - v_des                    (eq. 15)
     U = -m^2 e_p - n_hat e_v + a_d     (Step 4; D5)     or, with law=backstepping,
     U = -(1 - m^2) e_p - (m + n_hat) e_v + a_d
-    n_hat_dot = eta e_v^2              (eq. ad1p; D8 clamp and dead zone)
+    n_hat_dot = eta e_v^2              (eq. ad1p; D8 clamp and dead zone; D14 held while saturated)
 then f = m (g e3 - U), F = |f|, b3 = f / F (D1) and q_d from b3 and the yaw (D1, D9).
 """
 
@@ -105,7 +105,8 @@ class AdaptiveBackstepping:
                               np.array(self.n_hat), np.array(self.d_hat), tilt_clamped, thrust_clamped,
                               n_hat_clamped, bias_clamped)
 
-    def step_raw(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float) -> tuple:
+    def step_raw(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float,
+                 hold_adaptation: bool = False) -> tuple:
         """``update_floats`` without building arrays: (F, b3, q_d, U, f, e_p, e_v, tilt_clamped,
         thrust_clamped, n_hat_clamped, bias_clamped), vectors as tuples of floats; the estimates
         are left in ``self.n_hat`` / ``self.d_hat``. The hot path of the cascade: the three axes
@@ -135,10 +136,12 @@ class AdaptiveBackstepping:
             u0 -= d_hat[0]
             u1 -= d_hat[1]
             u2 -= d_hat[2]
-        # eq. ad1p, explicit Euler; D8 dead zone and clamp
+        # eq. ad1p, explicit Euler; D8 dead zone and clamp; D14: held while saturated
         n_hat_clamped = False
         n_max, dz = self._n_max, self._dead_zone
         e0_, e1_, e2_ = self.eta
+        if hold_adaptation:
+            dz = math.inf
         if dz <= 0.0 or abs(ev0) > dz:
             n = n0 + dt_s * e0_ * ev0 * ev0
             if n > n_max:
@@ -155,7 +158,7 @@ class AdaptiveBackstepping:
                 n, n_hat_clamped = n_max, True
             n_hat[2] = n
         bias_clamped = False
-        if bias:
+        if bias:  # D11 keeps integrating while saturated (holding it too measured no better)
             bg = self.bias_gamma
             d = [d_hat[0] + dt_s * bg[0] * ev0, d_hat[1] + dt_s * bg[1] * ev1, d_hat[2] + dt_s * bg[2] * ev2]
             nd = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
