@@ -220,13 +220,5 @@ def rebuild_cascade(old, cfg: Config):
     from offboard.control.cascade import Cascade
 
     new = Cascade(cfg)
-    new.position.n_hat = list(old.position.n_hat)
-    new.position.d_hat = list(old.position.d_hat)
-    new.attitude.K_hat = list(old.attitude.K_hat)
-    f_old, f_new = old.rate_filter, new.rate_filter
-    if (f_old.wn, f_old.zeta) == (f_new.wn, f_new.zeta):
-        f_new.q = None if f_old.q is None else list(f_old.q)
-        f_new.q_dot = list(f_old.q_dot)
-        f_new.u_prev = None if f_old.u_prev is None else list(f_old.u_prev)
-    new.last = old.last
+    new.adopt_state(old)
     return new

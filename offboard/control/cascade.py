@@ -176,6 +176,21 @@ class Cascade:
         self.last: ControlOutput | None = None
         self._rotors_sat = self._pos_sat = False  # of the previous step (D14)
 
+    def adopt_state(self, old: "Cascade") -> None:
+        """Continue ``old``'s flight with this cascade's gains: its adaptive estimates (K_hat,
+        n_hat, d_hat), D14's saturation flags, its desired-rate filter (if the filter's
+        parameters are unchanged) and its last output."""
+        self.position.n_hat = list(old.position.n_hat)
+        self.position.d_hat = list(old.position.d_hat)
+        self.attitude.K_hat = list(old.attitude.K_hat)
+        self._rotors_sat, self._pos_sat = old._rotors_sat, old._pos_sat
+        f_old, f_new = old.rate_filter, self.rate_filter
+        if (f_old.wn, f_old.zeta) == (f_new.wn, f_new.zeta):
+            f_new.q = None if f_old.q is None else list(f_old.q)
+            f_new.q_dot = list(f_old.q_dot)
+            f_new.u_prev = None if f_old.u_prev is None else list(f_old.u_prev)
+        self.last = old.last
+
     def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
         # Inputs as Python floats once; a sum is finite only if every term is.
         p, v = state.pos_ned_m.tolist(), state.vel_ned_m_s.tolist()
