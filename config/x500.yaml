@@ -1,12 +1,13 @@
-# The default preset on an X500-class airframe (config/vehicles/x500.yaml). The attitude
-# gains of Table 3 suit this vehicle's torque authority (about 60 rad/s^2 in roll).
+# The default preset on an X500-class airframe (config/vehicles/x500.yaml). The vehicle has
+# the torque authority for Table 3's attitude gains (about 60 rad/s^2 in roll), but with the
+# `rates` output (what PX4 users fly) their manifold asks for an attitude bandwidth of about
+# 38 rad/s, three times a PX4-tuned rate loop's: the bundled vehicle oscillated by +-13 deg.
+# The default preset's gamma1/gamma2/mu1 (bandwidth 7.7 rad/s) fly it at 1.1 mm in the demo
+# (rates) and 0.17 mm in `simulate` (Table 3's: 0.27 mm); tests/test_config.py checks this.
 extends: default.yaml
 vehicle: vehicles/x500.yaml
 
 attitude:
-  gamma1: 10.0
-  gamma2: 30.0
-  mu1: 5.0
   yaw_gain_scale: 0.5
   K_max: 5.0
 

@@ -556,3 +556,37 @@ def test_replace_path_rejects_bad_values(dotted, value, needle):
         replace_path(Config(), dotted, value)
     msg = str(info.value)
     assert needle in msg and "\n" not in msg
+
+
+# --- shipped presets: the `rates` output stays inside an autopilot's rate-loop bandwidth -------
+
+RATE_LOOP_BANDWIDTH_RAD_S = 12.0  # a PX4-tuned rate loop (README, "Presets and tuning")
+
+
+def _manifold_attitude_bandwidth(cfg) -> float:
+    """d(rate command)/d(angle) at zero error, roll axis, measured on the AFTSMC's own output
+    by a small roll error with everything else at rest (the rates output's loop gain)."""
+    import numpy as np
+
+    from offboard.control.attitude import AFTSMC
+
+    ctrl = AFTSMC(cfg.attitude, cfg.vehicle.inertia_kg_m2)
+    angle = 1e-4
+    q = np.array([math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0])
+    out = ctrl.update(q, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3), 0.0)
+    return abs(out.rate_cmd_frd_rad_s[0]) / angle
+
+
+@pytest.mark.parametrize("preset", sorted(p.name for p in (Path(__file__).resolve().parents[1] / "config").glob("*.yaml")
+                                          if p.name != "scenarios.yaml"))
+def test_presets_flying_rates_keep_the_manifold_inside_the_rate_loop_bandwidth(preset):
+    """With Table 3's gains on the X500 (38 rad/s) the bundled PX4-like rate loop oscillated by
+    +-13 deg in `offboard demo --config config/x500.yaml`; the default gains (7.7) fly it."""
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / preset)
+    bw = _manifold_attitude_bandwidth(cfg)
+    # closed-form check of the measurement: (gamma1 + gamma2 Delta'(0)) (1/2) / (1/2 + gamma3)
+    g = cfg.attitude
+    slope = (2.0 - g.r) * g.eps ** (g.r - 1.0) if g.delta == "smooth" else 1.0
+    assert bw == pytest.approx((g.gamma1 + g.gamma2 * slope) * 0.5 / (0.5 + g.gamma3), rel=1e-3)
+    if cfg.controller.output == "rates":  # paper.yaml applies the torque (Table 3 there)
+        assert bw < RATE_LOOP_BANDWIDTH_RAD_S, f"{preset}: {bw:.1f} rad/s"
