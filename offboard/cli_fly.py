@@ -121,7 +121,7 @@ def _print(fig: dict) -> None:
     if fig.get("sim_s") is not None and "pos_rmse_m" in fig:
         _print_summary(fig)
     lp = fig["loop"]
-    print(f"  {'loop rate':<32} {_fmt(lp['rate_hz'])} Hz, {lp['cycles']} cycles")
+    print(f"  {'loop rate':<32} {_fmt(lp['rate_hz'])} Hz, {lp['cycles']} cycles, {lp.get('scheduling', '?')}")
     print(f"  {'period jitter p50/p99/max':<32} {_fmt(lp['jitter_p50_ms'])} / {_fmt(lp['jitter_p99_ms'])} / "
           f"{_fmt(lp['jitter_max_ms'])} ms")
     print(f"  {'missed deadlines':<32} {lp['missed_deadlines']}")
