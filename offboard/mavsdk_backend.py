@@ -52,6 +52,7 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_FAILED = 4
 FLAVOUR = "px4"
 OUTPUTS = ("rates", "attitude")
+ALIGN_MAX_S = 0.05  # the longest position-to-attitude offset corrected (_Telemetry.state)
 
 
 class _Telemetry:
@@ -71,9 +72,19 @@ class _Telemetry:
         self.rx_time_fallback = False
 
     def state(self) -> Optional[VehicleState]:
+        """Position and velocity aligned to the attitude's vehicle timestamp. MAVSDK's
+        PositionVelocityNed carries no timestamp and arrives on its own stream, so at a cycle the
+        latest position may be a sample older or newer than the latest attitude (10 ms at
+        100 Hz: about 8 mm of apparent error at the paper trajectory's speed, measured as 3x the
+        cycle-to-cycle noise of the pymavlink runner). The receive-time difference estimates
+        that offset; the position is moved by velocity x offset (bounded by ALIGN_MAX_S)."""
         if self.pos is None or self.q is None or self.rate is None:
             return None
-        return VehicleState(self.q_t, self.pos, self.vel, self.q, self.rate)
+        pos = self.pos
+        if self.q_rx is not None and self.pos_rx is not None:
+            shift = min(max(self.q_rx - self.pos_rx, -ALIGN_MAX_S), ALIGN_MAX_S)
+            pos = pos + self.vel * shift
+        return VehicleState(self.q_t, pos, self.vel, self.q, self.rate)
 
 
 async def _drain(gen, on, stats: LoopStats, name: str, clock) -> None:

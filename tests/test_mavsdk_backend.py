@@ -115,3 +115,22 @@ def test_sigint_mid_flight_backend_mavsdk_leaves_the_vehicle_landing(tmp_path):
             p.kill()
             p.communicate()
         stop_vehicle(proc)
+
+
+def test_position_is_aligned_to_the_attitude_timestamp():
+    """PositionVelocityNed has no timestamp: a position received 10 ms before the attitude is
+    moved forward by velocity x 10 ms (and by at most ALIGN_MAX_S)."""
+    import numpy as np
+
+    from offboard.loop import LoopStats
+    from offboard.mavsdk_backend import ALIGN_MAX_S, _Telemetry
+
+    tm = _Telemetry(LoopStats(0.01), lambda: 0.0)
+    tm.pos, tm.vel, tm.pos_rx = np.array([1.0, 2.0, -3.0]), np.array([0.8, -0.4, 0.1]), 5.000
+    tm.q, tm.q_t, tm.q_rx, tm.rate = np.array([1.0, 0, 0, 0]), 12.34, 5.010, np.zeros(3)
+    st = tm.state()
+    assert st.t_s == 12.34
+    np.testing.assert_allclose(st.pos_ned_m, [1.0 + 0.008, 2.0 - 0.004, -3.0 + 0.001], atol=1e-12)
+    np.testing.assert_array_equal(tm.pos, [1.0, 2.0, -3.0])  # the stored sample is not changed
+    tm.pos_rx = 5.010 + 1.0  # a position far newer than the attitude: bounded shift backwards
+    np.testing.assert_allclose(tm.state().pos_ned_m, tm.pos - tm.vel * ALIGN_MAX_S, atol=1e-12)
