@@ -18,6 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from offboard import link as L
+from offboard.control.attitude import manifold_bandwidth_rad_s
 from offboard.control.cascade import Cascade
 from offboard.flight_params import FlightConfig
 from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, SaturationWatch, Scheduler,
@@ -29,6 +30,10 @@ from offboard.rt import RealtimeError, policy_name, realtime
 from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
 from offboard.types import ControlOutput
+
+# the `rates` output's attitude loop gain above which `fly` warns (README, "Presets and tuning":
+# Table 3's 38 rad/s made the bundled PX4-like rate loop oscillate by +-13 deg, 7.7 flies)
+RATE_LOOP_BANDWIDTH_RAD_S = 12.0
 
 # message ids (common.xml)
 MSG_ATTITUDE_QUATERNION = 31
@@ -136,6 +141,9 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
     if lu.kind in ("udpin", "tcpin") and lu.host == "0.0.0.0":
         log(f"warning: listening on every interface ({lu}); anyone who can reach port {lu.port} can feed us "
             f"telemetry: use 127.0.0.1 on one machine, MAVLink signing and a firewall otherwise")
+    if output == "rates" and (bw := manifold_bandwidth_rad_s(cfg.attitude)) > RATE_LOOP_BANDWIDTH_RAD_S:
+        log(f"warning: the rates output's attitude loop gain is {bw:.0f} rad/s (attitude.gamma1, gamma2, eps), "
+            f"above a PX4-tuned rate loop's {RATE_LOOP_BANDWIDTH_RAD_S:g} rad/s: the vehicle may oscillate")
     signing_key = _signing_key(lp, signing_key, log)
     link = L.MavlinkLink(clock, sysid=lp.sysid, compid=lp.compid, signing_key=signing_key,
                          signing_link_id=lp.signing_link_id, accept_unsigned=lp.accept_unsigned)

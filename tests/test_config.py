@@ -27,6 +27,7 @@ from offboard.config import (
     parse_override,
     replace_path,
 )
+from offboard.flight import RATE_LOOP_BANDWIDTH_RAD_S  # a PX4-tuned rate loop (README, x500)
 from offboard.params import (
     AttitudeGains,
     Config,
@@ -560,7 +561,6 @@ def test_replace_path_rejects_bad_values(dotted, value, needle):
 
 # --- shipped presets: the `rates` output stays inside an autopilot's rate-loop bandwidth -------
 
-RATE_LOOP_BANDWIDTH_RAD_S = 12.0  # a PX4-tuned rate loop (README, "Presets and tuning")
 
 
 def _manifold_attitude_bandwidth(cfg) -> float:
@@ -584,9 +584,9 @@ def test_presets_flying_rates_keep_the_manifold_inside_the_rate_loop_bandwidth(p
     +-13 deg in `offboard demo --config config/x500.yaml`; the default gains (7.7) fly it."""
     cfg = load_config(Path(__file__).resolve().parents[1] / "config" / preset)
     bw = _manifold_attitude_bandwidth(cfg)
-    # closed-form check of the measurement: (gamma1 + gamma2 Delta'(0)) (1/2) / (1/2 + gamma3)
-    g = cfg.attitude
-    slope = (2.0 - g.r) * g.eps ** (g.r - 1.0) if g.delta == "smooth" else 1.0
-    assert bw == pytest.approx((g.gamma1 + g.gamma2 * slope) * 0.5 / (0.5 + g.gamma3), rel=1e-3)
+    # the closed form `fly` warns with agrees with the controller's own output
+    from offboard.control.attitude import manifold_bandwidth_rad_s
+
+    assert bw == pytest.approx(manifold_bandwidth_rad_s(cfg.attitude), rel=1e-3)
     if cfg.controller.output == "rates":  # paper.yaml applies the torque (Table 3 there)
         assert bw < RATE_LOOP_BANDWIDTH_RAD_S, f"{preset}: {bw:.1f} rad/s"

@@ -47,6 +47,14 @@ def delta_fn(e: np.ndarray, r: float, eps: float, form: str) -> tuple[np.ndarray
     return np.where(outside, d_out, d_in), np.where(outside, dd_out, dd_in)
 
 
+def manifold_bandwidth_rad_s(g: AttitudeGains) -> float:
+    """The `rates` output's loop gain at zero error, roll/pitch: d(rate command)/d(angle) =
+    (gamma1 + gamma2 Delta'(0)) / (2 (1/2 + gamma3)), since e = sin(angle / 2) and M = (1/2 +
+    gamma3) I there. An autopilot's rate loop must be faster than this (README, x500)."""
+    slope = (2.0 - g.r) * g.eps ** (g.r - 1.0) if g.delta == "smooth" else 1.0
+    return (g.gamma1 + g.gamma2 * slope) * 0.5 / (0.5 + g.gamma3)
+
+
 def switch_fn(s: np.ndarray, kind: str, phi: float) -> np.ndarray:
     """sw(s) (D7): sign (the paper, chatters), tanh(s/phi) (Step 11), or saturation."""
     if kind == "sign":
