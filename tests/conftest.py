@@ -186,3 +186,25 @@ def mav_client():
 
 def finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
+
+
+# --- Zenoh over loopback (tests/test_bus.py, tests/test_ros2.py) ------------------------------
+
+def free_tcp_endpoint() -> str:
+    """A Zenoh endpoint on a free loopback TCP port."""
+    from offboard.fleet import free_tcp_port
+
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router session listening on a free loopback port (its endpoint), always closed."""
+    from offboard.bus import open_router
+
+    ep = free_tcp_endpoint()
+    r = open_router([ep])
+    try:
+        yield ep
+    finally:
+        r.close()

@@ -180,24 +180,6 @@ def test_mission_operator_hold_and_land_in_flight_only():
 # Over loopback
 # =========================================================================================
 
-def _free_tcp() -> str:
-    from offboard.fleet import free_tcp_port
-
-    return f"tcp/127.0.0.1:{free_tcp_port()}"
-
-
-@pytest.fixture
-def router():
-    from offboard.bus import open_router
-
-    ep = _free_tcp()
-    r = open_router([ep])
-    try:
-        yield ep
-    finally:
-        r.close()
-
-
 @pytest.fixture
 def client(router):
     from offboard.bus import BusClient
@@ -409,9 +391,10 @@ def test_slow_subscriber_does_not_stall_the_loop_and_lost_ground_station_lands(r
 def test_sim_vehicle_ground_truth_and_clean_exit_even_after_the_router_went_away():
     import socket
 
+    from conftest import free_tcp_endpoint
     from offboard.bus import BusClient, open_router
 
-    ep = _free_tcp()
+    ep = free_tcp_endpoint()
     r = open_router([ep])
     client = BusClient(connect=[ep])
     col = _Collector(client, "sim/4/**")

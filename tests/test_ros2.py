@@ -255,24 +255,6 @@ def test_a_bus_namespace_that_is_no_ros_name_is_one_line_before_opening_anything
 # Over loopback: a running FlightBus, a plain zenoh subscriber on the rmw_zenoh key
 # =========================================================================================
 
-def _free_tcp() -> str:
-    from offboard.fleet import free_tcp_port
-
-    return f"tcp/127.0.0.1:{free_tcp_port()}"
-
-
-@pytest.fixture
-def router():
-    from offboard.bus import open_router
-
-    ep = _free_tcp()
-    r = open_router([ep])
-    try:
-        yield ep
-    finally:
-        r.close()
-
-
 @pytest.mark.network
 def test_flight_bus_publishes_odometry_on_the_rmw_zenoh_key_with_tokens_and_attachment(router):
     typesys = pytest.importorskip("rosbags.typesys")
