@@ -78,6 +78,7 @@ GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST = 8
 
 _UNIT_Q_TOL = 1e-3  # |‖q‖ - 1| above which a quaternion is rejected (as ArduPilot does)
 _REBOOT_BACKSTEP_S = 1.0  # a vehicle clock going back further than this is a reboot
+ALIGN_MAX_S = 0.05  # the longest position-to-attitude time offset corrected (TelemetryAggregator.state)
 _WAIT_SLICE_S = 0.05  # longest single select() inside the blocking calls
 
 
@@ -698,13 +699,17 @@ class TelemetryAggregator:
 
     def state(self) -> Optional[VehicleState]:
         """The vehicle state, or None until both attitude and position have arrived.
-        ``t_s`` is the newer of the two vehicle timestamps."""
+        ``t_s`` is the attitude's vehicle timestamp, and the position is moved to it by
+        velocity x (attitude time - position time), up to ``ALIGN_MAX_S``: the two messages
+        come at their own phases (taking the newer timestamp made dt alternate between 5 and
+        10 ms at 100 Hz, and the position error jitter with it)."""
         att, pos = self.attitude, self.position
         if att is None or pos is None:
             return None
+        shift = min(max(att.t_s - pos.t_s, -ALIGN_MAX_S), ALIGN_MAX_S)
         return VehicleState(
-            t_s=max(att.t_s, pos.t_s),
-            pos_ned_m=pos.pos_ned_m.copy(),
+            t_s=att.t_s,
+            pos_ned_m=pos.pos_ned_m + pos.vel_ned_m_s * shift,
             vel_ned_m_s=pos.vel_ned_m_s.copy(),
             q_wxyz=att.q_wxyz.copy(),
             rate_frd_rad_s=att.rate_frd_rad_s.copy(),

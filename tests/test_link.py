@@ -335,8 +335,11 @@ def test_state_none_until_attitude_and_position_then_passthrough():
     assert agg.update(lpn(v, 2010, (1.0, 2.0, -3.0), (0.5, -0.25, 1.0)), rx_time_s=10.01)
     s = agg.state()
     assert s is not None and s.is_finite()
-    assert s.t_s == pytest.approx(2.010)  # newest of the two vehicle timestamps
-    np.testing.assert_array_equal(s.pos_ned_m, [1.0, 2.0, -3.0])  # NED as sent
+    assert s.t_s == pytest.approx(2.000)  # the attitude's vehicle timestamp
+    # NED as sent, moved to the attitude's time: velocity x (2.000 - 2.010) s
+    np.testing.assert_allclose(s.pos_ned_m, np.array([1.0, 2.0, -3.0]) - 0.01 * np.array([0.5, -0.25, 1.0]),
+                               atol=1e-12)
+    np.testing.assert_array_equal(agg.position.pos_ned_m, [1.0, 2.0, -3.0])  # the sample itself unchanged
     np.testing.assert_array_equal(s.vel_ned_m_s, [0.5, -0.25, 1.0])
     np.testing.assert_allclose(s.q_wxyz, Q_YAW90, atol=1e-7)  # [w,x,y,z] as sent
     np.testing.assert_array_equal(s.rate_frd_rad_s, [0.125, -0.25, 0.5])  # FRD as sent
@@ -387,7 +390,7 @@ def test_backwards_timestamp_is_a_reboot_small_step_is_out_of_order():
     assert agg.attitude.t_s == pytest.approx(3.0)
     assert agg.position is None and agg.state() is None  # old position discarded
     assert agg.update(lpn(v, 3_010), 1.21)  # the new boot's position is accepted
-    assert agg.state().t_s == pytest.approx(3.01)
+    assert agg.state().t_s == pytest.approx(3.0)  # the attitude's time (the position is moved to it)
 
 
 def test_heartbeat_armed_and_mode_both_flavours():
