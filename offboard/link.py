@@ -78,7 +78,6 @@ GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST = 8
 
 _UNIT_Q_TOL = 1e-3  # |‖q‖ - 1| above which a quaternion is rejected (as ArduPilot does)
 _REBOOT_BACKSTEP_S = 1.0  # a vehicle clock going back further than this is a reboot
-ALIGN_MAX_S = 0.05  # the longest position-to-attitude time offset corrected (TelemetryAggregator.state)
 _WAIT_SLICE_S = 0.05  # longest single select() inside the blocking calls
 
 
@@ -637,6 +636,15 @@ _LOCAL_FRAMES = (_mavlink.MAV_FRAME_LOCAL_NED, _mavlink.MAV_FRAME_LOCAL_FRD)  # 
 _BODY_FRD = _mavlink.MAV_FRAME_BODY_FRD  # 12
 
 
+ALIGN_MAX_S = 0.05  # the longest position-to-attitude time offset corrected
+
+
+def aligned_position(pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, offset_s: float) -> np.ndarray:
+    """A position sample moved ``offset_s`` later (bounded to +-ALIGN_MAX_S) at its velocity:
+    how the pymavlink and MAVSDK runners put the position at the attitude's time."""
+    return pos_ned_m + vel_ned_m_s * min(max(offset_s, -ALIGN_MAX_S), ALIGN_MAX_S)
+
+
 class TelemetryAggregator:
     """Latest vehicle state from decoded telemetry; never reads a clock.
 
@@ -706,10 +714,9 @@ class TelemetryAggregator:
         att, pos = self.attitude, self.position
         if att is None or pos is None:
             return None
-        shift = min(max(att.t_s - pos.t_s, -ALIGN_MAX_S), ALIGN_MAX_S)
         return VehicleState(
             t_s=att.t_s,
-            pos_ned_m=pos.pos_ned_m + pos.vel_ned_m_s * shift,
+            pos_ned_m=aligned_position(pos.pos_ned_m, pos.vel_ned_m_s, att.t_s - pos.t_s),
             vel_ned_m_s=pos.vel_ned_m_s.copy(),
             q_wxyz=att.q_wxyz.copy(),
             rate_frd_rad_s=att.rate_frd_rad_s.copy(),

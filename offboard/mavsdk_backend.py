@@ -52,7 +52,6 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_FAILED = 4
 FLAVOUR = "px4"
 OUTPUTS = ("rates", "attitude")
-ALIGN_MAX_S = 0.05  # the longest position-to-attitude offset corrected (_Telemetry.state)
 
 
 class _Telemetry:
@@ -77,13 +76,12 @@ class _Telemetry:
         latest position may be a sample older or newer than the latest attitude (10 ms at
         100 Hz: about 8 mm of apparent error at the paper trajectory's speed, measured as 3x the
         cycle-to-cycle noise of the pymavlink runner). The receive-time difference estimates
-        that offset; the position is moved by velocity x offset (bounded by ALIGN_MAX_S)."""
+        that offset; the position is moved by velocity x offset (link.aligned_position)."""
         if self.pos is None or self.q is None or self.rate is None:
             return None
         pos = self.pos
         if self.q_rx is not None and self.pos_rx is not None:
-            shift = min(max(self.q_rx - self.pos_rx, -ALIGN_MAX_S), ALIGN_MAX_S)
-            pos = pos + self.vel * shift
+            pos = L.aligned_position(pos, self.vel, self.q_rx - self.pos_rx)
         return VehicleState(self.q_t, pos, self.vel, self.q, self.rate)
 
 

@@ -123,7 +123,8 @@ def test_position_is_aligned_to_the_attitude_timestamp():
     import numpy as np
 
     from offboard.loop import LoopStats
-    from offboard.mavsdk_backend import ALIGN_MAX_S, _Telemetry
+    from offboard.link import ALIGN_MAX_S
+    from offboard.mavsdk_backend import _Telemetry
 
     tm = _Telemetry(LoopStats(0.01), lambda: 0.0)
     tm.pos, tm.vel, tm.pos_rx = np.array([1.0, 2.0, -3.0]), np.array([0.8, -0.4, 0.1]), 5.000
