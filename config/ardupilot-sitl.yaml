@@ -7,6 +7,18 @@ vehicle: vehicles/ardupilot_sitl_quad.yaml
 controller:
   rate_hz: 100                     # SET_ATTITUDE_TARGET at 100 Hz; ArduCopter's loop runs at 400 Hz
 
+position:
+  m: [1.2, 1.2, 1.0]               # stiffer across: SITL's rotors have momentum drag proportional to
+                                   #   airspeed (SIM_Frame mdrag_coef 0.2, about 0.25 m/s^2 per m/s on
+                                   #   this vehicle), which the constant bias (D11) cannot cancel;
+                                   #   the x500 preset's 0.8 left 53 mm against 26 mm with 1.2
+
 mission:
   set_guid_options: true           # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust
   hover_throttle_param: true       # MOT_THST_HOVER (learnt in flight by ArduCopter)
+
+acceptance:
+  # EKF3 resets its yaw once in flight, when the vehicle first climbs above 2.5 m ("EKF3 IMU0
+  # MAG0 in-flight yaw alignment complete"; the paper trajectory passes 2.5 m at t = 22.5 s):
+  # the estimated heading jumps by about 1.4 deg (0.012) and the controller takes it out in 2 s.
+  att_err_max_settled_max: 0.02

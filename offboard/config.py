@@ -221,9 +221,17 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
     return data
 
 
+# sections of a preset that only a MAVLink flight reads (offboard.flight_params)
+FLIGHT_SECTIONS = ("mission", "safety", "link", "bus")
+
+
 def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Config:
-    """Load a preset file with ``--set`` overrides into a validated ``Config``."""
-    return config_from_tree(Path(path), load_tree(Path(path)), overrides)
+    """Load a preset file with ``--set`` overrides into a validated ``Config``. The flight
+    sections (``FLIGHT_SECTIONS``) are left to ``load_flight_config``, which checks them."""
+    data = load_tree(Path(path))
+    for name in FLIGHT_SECTIONS:
+        data.pop(name, None)
+    return config_from_tree(Path(path), data, overrides)
 
 
 def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = ()) -> Config:

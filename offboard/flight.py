@@ -22,10 +22,11 @@ from offboard.control.attitude import manifold_bandwidth_rad_s
 from offboard.control.cascade import Cascade
 from offboard.flight_params import FlightConfig
 from offboard.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, SaturationWatch, Scheduler,
-                           StaleWatch, VehicleClock)
+                           StaleWatch, StreamSupervisor, VehicleClock)
 from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
-from offboard.outputs import ENCODERS, command_of, idle_command, torque_authority_nm
+from offboard.geometry import yaw_of_q
+from offboard.outputs import ENCODERS, command_of, ground_command, idle_command, torque_authority_nm
 from offboard.rt import RealtimeError, policy_name, realtime
 from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
@@ -36,9 +37,13 @@ from offboard.types import ControlOutput
 RATE_LOOP_BANDWIDTH_RAD_S = 12.0
 
 # message ids (common.xml)
+MSG_ATTITUDE = 30
 MSG_ATTITUDE_QUATERNION = 31
 MSG_LOCAL_POSITION_NED = 32
+MSG_AUTOPILOT_VERSION = 148
 MSG_EXTENDED_SYS_STATE = 245
+MSG_NAMES = {MSG_ATTITUDE: "ATTITUDE", MSG_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
+             MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE"}
 
 TRACK_PHASES = (Phase.TAKEOFF, Phase.FLY)
 
@@ -73,9 +78,14 @@ class CycleCommand:
             if new_state:
                 dt = self.vclock.step(state.t_s)
                 self.last_state_t = state.t_s
-                out = self.cascade.update(state, act.reference, dt)
+                out = self.cascade.update(state, act.reference, dt, hold=act.ground_hold)
                 self.last_out = out
-                raw = command_of(out, self.authority) if out.valid else _nan_command()
+                if not out.valid:
+                    raw = _nan_command()
+                elif act.ground_hold:
+                    raw = ground_command(out.thrust_norm, yaw_of_q(state.q_wxyz))
+                else:
+                    raw = command_of(out, self.authority)
             else:
                 raw = self.last_cmd
             if raw is not None:
@@ -167,46 +177,56 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         agg = L.TelemetryAggregator(target, own_sysid=lp.sysid, own_compid=lp.compid)
         stats = LoopStats(1.0 / cfg.controller.rate_hz)
 
+        streams: list = [None]  # the StreamSupervisor, once the streams are requested
+
         def feed(msgs, rx_s):
             for m in msgs:
-                agg.update(m, rx_s)
+                if agg.update(m, rx_s) and streams[0] is not None:
+                    streams[0].received(m.get_type(), rx_s)
                 stats.received(m.get_type(), rx_s)
 
         link.on_message = lambda m: feed([m], clock())
-        guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, log)
-        if mp.hover_throttle_param:
-            cfg = _hover_from_params(link, flavour, cfg, log)
-        if lp.request_intervals:
-            hz = lp.state_rate_hz or min(cfg.controller.rate_hz, 250.0)
-            for mid, rate in ((MSG_ATTITUDE_QUATERNION, hz), (MSG_LOCAL_POSITION_NED, hz),
-                              (MSG_EXTENDED_SYS_STATE, 5.0)):
-                try:
-                    res = link.set_message_interval(mid, rate, timeout_s=1.0)
-                    if res != L.MAV_RESULT_ACCEPTED:
-                        log(f"warning: SET_MESSAGE_INTERVAL {mid} at {rate:g} Hz: MAV_RESULT {res}")
-                except L.LinkTimeout:
-                    log(f"warning: no ACK for SET_MESSAGE_INTERVAL {mid}")
-        link.on_message = None
-        bus = None
-        if fcfg.bus.enabled:  # the Zenoh bus (offboard.bus); zenoh is imported only then
-            from offboard.bus import BusError, open_flight_bus
-            try:
-                bus = open_flight_bus(fcfg, disc.sysid, log)
-            except BusError as exc:
-                raise FlightSetupError(str(exc)) from None
+        if flavour == "ardupilot" and output == "torque":
+            raise FlightSetupError("ArduCopter does not take SET_ACTUATOR_CONTROL_TARGET (the torque output): "
+                                   "fly it with --output rates or --output attitude")
+        changes = VehicleChanges()
         try:
-            # Only this thread goes real-time (the bus worker and Zenoh's runtime started above keep
-            # normal scheduling); restored before outputs and plots are written.
-            with realtime(prio) as policy:
-                if prio:
-                    log(f"loop thread {policy}")
-                return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-                            clock, interrupt, log, t_start, bus=bus)
-        except RealtimeError as exc:
-            raise FlightSetupError(str(exc)) from None
+            try:
+                version = _firmware_version(link, flavour, log)
+                guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, version, changes, log)
+                if flavour == "ardupilot" and mp.disable_angle_boost:
+                    _angle_boost_off(link, changes, log)
+                if mp.hover_throttle_param:
+                    cfg = _hover_from_params(link, flavour, cfg, log)
+                requested = _request_streams(link, lp, cfg, changes, log) if lp.request_intervals else {}
+            except L.LinkError as exc:
+                raise FlightSetupError(str(exc)) from None
+            streams[0] = StreamSupervisor(requested)
+            streams[0].start(clock())
+            link.on_message = None
+            bus = None
+            if fcfg.bus.enabled:  # the Zenoh bus (offboard.bus); zenoh is imported only then
+                from offboard.bus import BusError, open_flight_bus
+                try:
+                    bus = open_flight_bus(fcfg, disc.sysid, log)
+                except BusError as exc:
+                    raise FlightSetupError(str(exc)) from None
+            try:
+                # Only this thread goes real-time (the bus worker and Zenoh's runtime started above keep
+                # normal scheduling); restored before outputs and plots are written.
+                with realtime(prio) as policy:
+                    if prio:
+                        log(f"loop thread {policy}")
+                    return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
+                                clock, interrupt, log, t_start, bus=bus, streams=streams[0])
+            except RealtimeError as exc:
+                raise FlightSetupError(str(exc)) from None
+            finally:
+                if bus is not None:
+                    bus.close()
         finally:
-            if bus is not None:
-                bus.close()
+            link.on_message = None
+            changes.undo(link, mp.restore_on_exit, log)
     finally:
         link.close()
 
@@ -239,25 +259,123 @@ def _link_fault(link, agg, reboots0: int) -> Optional[str]:
     return None
 
 
-def _thrust_semantics(link, flavour, output, allow_set, log) -> bool:
+@dataclass
+class VehicleChanges:
+    """What the flight changed on the vehicle (parameters, message intervals), so that it can
+    be put back when the flight ends (``mission.restore_on_exit``)."""
+
+    params: dict = field(default_factory=dict)  # name -> (value found, value set)
+    intervals: dict = field(default_factory=dict)  # message id -> interval found [us] (0: default)
+
+    def set_param(self, link, name: str, found: float, value: float, log) -> None:
+        link.param_set(name, value, timeout_s=2.0)
+        self.params.setdefault(name, (found, value))
+        self.params[name] = (self.params[name][0], value)
+        log(f"set {name} {_num(found)} -> {_num(value)}")
+
+    def undo(self, link, restore: bool, log) -> None:
+        if not self.params and not self.intervals:
+            return
+        what = [f"{n} {_num(v)} -> {_num(old)}" for n, (old, v) in self.params.items()]
+        names = ", ".join(MSG_NAMES.get(m, str(m)) for m in self.intervals)
+        if not restore:
+            kept = [f"{n} = {_num(v)}" for n, (_old, v) in self.params.items()]
+            log(f"kept on the vehicle (mission.restore_on_exit is false): {', '.join(kept + ([f'intervals of {names}'] if names else []))}")
+            return
+        failed = []
+        for name, (old, _v) in self.params.items():
+            try:
+                link.param_set(name, old, timeout_s=2.0)
+            except L.LinkError:
+                failed.append(name)
+        for mid, interval_us in self.intervals.items():
+            try:
+                link.set_message_interval_us(mid, interval_us, timeout_s=1.0)
+            except L.LinkError:
+                failed.append(MSG_NAMES.get(mid, str(mid)))
+        line = "restored on the vehicle: " + ", ".join(what + ([f"message intervals of {names}"] if names else []))
+        log(line + (f" (no answer for {', '.join(failed)}: still changed)" if failed else ""))
+
+
+def _num(v: float) -> str:
+    return f"{int(v)}" if float(v).is_integer() else f"{v:g}"
+
+
+def _firmware_version(link, flavour, log) -> Optional[tuple[int, int, int]]:
+    """(major, minor, patch) of the autopilot's AUTOPILOT_VERSION.flight_sw_version, or None."""
+    m = link.fetch_message(L.MAV_CMD_REQUEST_MESSAGE, (MSG_AUTOPILOT_VERSION,), "AUTOPILOT_VERSION", 1.5)
+    if m is None or not m.flight_sw_version:
+        return None
+    v = int(m.flight_sw_version)
+    version = (v >> 24 & 0xFF, v >> 16 & 0xFF, v >> 8 & 0xFF)
+    log(f"firmware {'ArduPilot' if flavour == 'ardupilot' else 'PX4'} {'.'.join(map(str, version))}")
+    return version
+
+
+def _thrust_semantics(link, flavour, output, allow_set, version, changes: VehicleChanges, log) -> bool:
     """ArduPilot: SET_ATTITUDE_TARGET.thrust is thrust only with GUID_OPTIONS bit 3 (8);
-    read it, set it when allowed, refuse to fly otherwise (design/MAVLINK.md)."""
+    read it, set it when allowed, refuse to fly otherwise (design/MAVLINK.md). ArduCopter
+    before 4.1 has no GUID_OPTIONS: thrust is always a climb rate there."""
     if flavour != "ardupilot" or output == "torque":
         return False
     bit = L.GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST
     try:
         value = int(link.param_get("GUID_OPTIONS", timeout_s=2.0))
     except L.LinkTimeout:
-        raise FlightSetupError("ArduPilot did not answer GUID_OPTIONS; cannot tell whether "
-                               "SET_ATTITUDE_TARGET.thrust means thrust or climb rate") from None
+        if version is not None and version[:2] < (4, 1):
+            raise FlightSetupError(
+                f"ArduCopter {'.'.join(map(str, version))} is too old: it has no GUID_OPTIONS (added in 4.1), "
+                f"so SET_ATTITUDE_TARGET.thrust is always a climb rate; update the firmware to 4.1 or newer") from None
+        raise FlightSetupError("ArduPilot did not answer for GUID_OPTIONS within 2 s (firmware older than "
+                               "ArduCopter 4.1 has none): cannot tell whether SET_ATTITUDE_TARGET.thrust means "
+                               "thrust or climb rate") from None
     if value & bit:
         return True
     if not allow_set:
         raise FlightSetupError(f"ArduPilot GUID_OPTIONS = {value}: bit 3 (8) is clear, so thrust would be "
                                f"read as climb rate; set it, or allow it with --set mission.set_guid_options=true")
-    link.param_set("GUID_OPTIONS", value | bit, timeout_s=2.0)
-    log(f"set GUID_OPTIONS {value} -> {value | bit}")
+    changes.set_param(link, "GUID_OPTIONS", value, value | bit, log)
     return True
+
+
+def _angle_boost_off(link, changes: VehicleChanges, log) -> None:
+    """ArduCopter multiplies SET_ATTITUDE_TARGET.thrust by 1/cos(tilt) when ATC_ANGLE_BOOST is
+    on (AC_AttitudeControl_Multi::get_throttle_boosted); the controller already asks for the
+    thrust the tilt needs, so the boost is switched off for the flight."""
+    try:
+        boost = float(link.param_get("ATC_ANGLE_BOOST", timeout_s=2.0))
+    except L.LinkTimeout:
+        log("warning: no ATC_ANGLE_BOOST: if the angle boost is on, thrust in a tilt is 1/cos(tilt) too high")
+        return
+    if boost != 0.0:
+        changes.set_param(link, "ATC_ANGLE_BOOST", boost, 0.0, log)
+
+
+def _request_streams(link, lp, cfg, changes: VehicleChanges, log) -> dict:
+    """SET_MESSAGE_INTERVAL for what the loop needs; the intervals found first are kept in
+    ``changes``. ATTITUDE (30) stands in when ATTITUDE_QUATERNION (31) is refused. Returns
+    the supervised streams: name -> (message id, Hz)."""
+    hz = lp.state_rate_hz or min(cfg.controller.rate_hz, 250.0)
+    streams: dict = {}
+    for mid, rate, alt in ((MSG_ATTITUDE_QUATERNION, hz, MSG_ATTITUDE), (MSG_LOCAL_POSITION_NED, hz, None),
+                           (MSG_EXTENDED_SYS_STATE, 5.0, None)):
+        for m in (mid, alt):
+            if m is None:
+                break
+            found = link.get_message_interval_us(m, timeout_s=0.5)
+            try:
+                res = link.set_message_interval(m, rate, timeout_s=1.0)
+            except L.LinkTimeout:
+                log(f"warning: no ACK for SET_MESSAGE_INTERVAL {MSG_NAMES[m]} ({m})")
+                res = None
+            if res == L.MAV_RESULT_ACCEPTED or res is None:
+                changes.intervals.setdefault(m, 0 if found is None else found)
+                if m != MSG_EXTENDED_SYS_STATE:
+                    streams[MSG_NAMES[m]] = (m, rate)
+                break
+            log(f"warning: SET_MESSAGE_INTERVAL {MSG_NAMES[m]} ({m}) at {rate:g} Hz refused (MAV_RESULT {res})"
+                + (f": asking for {MSG_NAMES[alt]} ({alt}) instead" if m == mid and alt is not None else ""))
+    return streams
 
 
 def _hover_from_params(link, flavour, cfg, log):
@@ -275,7 +393,7 @@ def _hover_from_params(link, flavour, cfg, log):
 
 
 def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-         clock, interrupt, log, t_start, bus=None) -> FlightResult:
+         clock, interrupt, log, t_start, bus=None, streams: Optional[StreamSupervisor] = None) -> FlightResult:
     sp, mp = fcfg.safety, fcfg.mission
     traj = make_trajectory(cfg.trajectory)
     if bus is not None:
@@ -286,7 +404,9 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     authority = torque_authority_nm(cfg.vehicle)
     guard = SafetyGuard(sp)
     vclock = VehicleClock(cfg.controller.dt_max_s)
-    stale = StaleWatch(sp.stale_after_s)
+    stale = StaleWatch(sp.stale_after_s)  # the attitude (the state's time)
+    stale_pos = StaleWatch(sp.stale_after_s)  # the position, on its own
+    streams = streams or StreamSupervisor({})
     satwatch = SaturationWatch(sp.saturation_window_s, sp.saturation_fraction_max)
     sat_reason: Optional[str] = None
     reboots0 = agg.counters.reboots
@@ -323,11 +443,16 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 log(f"mode {hb.mode}")
             state = agg.state()
             stale.observe(None if state is None else state.t_s, t_cycle)
-            fresh = state is not None and not stale.stale(t_cycle)
-            if state is not None and stale.stale(t_cycle):
-                stats.stale_cycles += 1
+            stale_pos.observe(None if agg.position is None else agg.position.t_s, t_cycle)
+            fresh = state is not None and not stale.stale(t_cycle) and not stale_pos.stale(t_cycle)
+            for mid, hz in streams.due(t_cycle):  # a stream behind its rate: ask again (counted)
+                link.send(link.codec.set_message_interval(target[0], target[1], mid, 1e6 / hz))
             phase_now = mission.phase
             error = _link_fault(link, agg, reboots0) or (sat_reason if phase_now in TRACK_PHASES else None)
+            if state is not None and not fresh:
+                stats.stale_cycles += 1
+                if phase_now != Phase.WAIT_ESTIMATE and error is None:
+                    error = _stale_reason(agg, t_cycle, sp.stale_after_s)
             if state is not None and fresh:
                 try:
                     guard.check_state(state, in_flight=phase_now in TRACK_PHASES)
@@ -337,7 +462,9 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 now_s=t_cycle, state=state, fresh=fresh, armed=agg.armed, mode=agg.mode,
                 landed_state=None if agg.landed is None else agg.landed.landed_state,
                 acks={c: Ack(a.rx_s, a.result) for c, a in agg.acks.items()},
-                interrupt=interrupt(), error=error)
+                interrupt=interrupt(), error=error,
+                texts=tuple((t.rx_s, t.text) for t in agg.statustexts),
+                missing=_missing(agg) if state is None else "")
             if bus is not None:  # commands, gain changes (a new cascade), operator requests; non-blocking
                 step.cascade, operator = bus.poll(k, mission, step.cascade, state)
                 obs = replace(obs, operator=operator)
@@ -348,7 +475,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
                 prev_phase = act.phase
             act, cmd, out, dt, new_state = step.decide(act, obs, state, fresh, mission)
-            if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES:
+            if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES \
+                    and not act.ground_hold:
                 lim = out.limits
                 sat_reason = satwatch.observe(t_cycle, bool(
                     lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
@@ -389,6 +517,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     figures = _figures(cols, cfg)
     loop = stats.as_dict()
     loop["telemetry"] = vars(agg.counters)  # what the aggregator rejected, and why
+    loop["telemetry"]["streams"] = streams.as_dict(clock())  # per stream: rate, longest gap, re-requests
     loop["signing"] = link.codec.signing_counters()
     loop["second_source"] = link.second_source
     loop["foreign_datagrams"] = link.foreign_datagrams
@@ -423,6 +552,20 @@ def record_cycle(rec: _Record, *, wall, tick, act, state, new_state, fly0, dt, o
         cmd_thrust=np.nan if cmd is None else cmd.thrust_norm,
         work_ms=work_ms, latency_ms=latency_ms,
     )
+
+
+def _missing(agg) -> str:
+    """What the vehicle has not sent yet, for the estimate time-out's reason."""
+    gone = [what for what, got in (("attitude (ATTITUDE_QUATERNION, ATTITUDE or ODOMETRY)", agg.attitude),
+                                   ("position (LOCAL_POSITION_NED or ODOMETRY)", agg.position),
+                                   ("HEARTBEAT", agg.heartbeat)) if got is None]
+    return "no " + " and no ".join(gone) if gone else ""
+
+
+def _stale_reason(agg, now_s: float, limit_s: float) -> str:
+    old = [f"{s.source} {now_s - s.rx_s:.2f} s old" for s in (agg.attitude, agg.position)
+           if s is not None and now_s - s.rx_s > limit_s]
+    return f"telemetry stale: {', '.join(old) or 'no new sample'} (safety.stale_after_s {limit_s:g})"
 
 
 def _nan_command() -> Command:

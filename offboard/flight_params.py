@@ -31,6 +31,11 @@ class MissionParams:
     takeoff_speed_m_s: float = _f(0.8, gt=0.0)  # peak speed of the min-jerk climb
     takeoff_time_min_s: float = _f(4.0, gt=0.0)
     takeoff_settle_s: float = _f(1.0, ge=0.0)  # hover at the start point before the trajectory
+    takeoff_climb_m: float = _f(1.0, gt=0.0)  # ground start: straight up this far before moving across
+    liftoff_height_m: float = _f(0.1, gt=0.0)  # risen this far above the start: off the ground
+    liftoff_speed_m_s: float = _f(0.3, gt=0.0)  # or climbing this fast
+    liftoff_timeout_s: float = _f(5.0, gt=0.0)  # still on the ground this long after the climb's end: fail
+    ground_lead_m: float = _f(0.3, gt=0.0)  # on the ground the climb's reference waits this far up
     duration_s: Optional[float] = _f(None, gt=0.0)  # trajectory phase; None: sim.duration_s
     on_done: Literal["land", "hold"] = "land"
     warmup_s: float = _f(1.0, ge=1.0)  # PX4: stream >= 1 s before switching (COM_OF_LOSS_T)
@@ -42,6 +47,11 @@ class MissionParams:
     ground_idle_thrust: float = _f(0.0, ge=0.0, lt=1.0)  # setpoint thrust while on the ground
     set_guid_options: bool = False  # ArduPilot: set GUID_OPTIONS bit 3 if it is clear
     hover_throttle_param: bool = False  # read MPC_THR_HOVER (PX4) / MOT_THST_HOVER (ArduPilot)
+    # ArduPilot: ATC_ANGLE_BOOST multiplies SET_ATTITUDE_TARGET.thrust by 1/cos(tilt) on top of
+    # the controller's own tilt compensation; set it to 0 for the flight (restored afterwards)
+    disable_angle_boost: bool = True
+    # put back what the flight changed on the vehicle (parameters, message intervals) when it ends
+    restore_on_exit: bool = True
 
 
 @dataclass(frozen=True)
@@ -188,7 +198,7 @@ class FlightConfig:
         return self.flight.bus
 
 
-_SECTIONS = ("mission", "safety", "link", "bus")
+_SECTIONS = _config.FLIGHT_SECTIONS
 
 
 def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> FlightConfig:

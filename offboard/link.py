@@ -64,11 +64,13 @@ IGNORE_ATTITUDE = 128
 MASK_RATES_THRUST = IGNORE_ATTITUDE  # 128
 MASK_ATTITUDE_THRUST = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE  # 7
 MASK_ATTITUDE_THRUST_YAW_RATE = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE  # 3
+MASK_ATTITUDE_THRUST_RATES = 0  # attitude, all three body rates as feed-forward, thrust
 
 MAV_CMD_DO_SET_MODE = _mavlink.MAV_CMD_DO_SET_MODE  # 176
 MAV_CMD_COMPONENT_ARM_DISARM = _mavlink.MAV_CMD_COMPONENT_ARM_DISARM  # 400
 MAV_CMD_SET_MESSAGE_INTERVAL = _mavlink.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
 MAV_CMD_REQUEST_MESSAGE = _mavlink.MAV_CMD_REQUEST_MESSAGE  # 512
+MAV_CMD_GET_MESSAGE_INTERVAL = _mavlink.MAV_CMD_GET_MESSAGE_INTERVAL  # 510
 ARM_FORCE_MAGIC = 21196.0
 MAV_RESULT_ACCEPTED = _mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = _mavlink.MAV_RESULT_IN_PROGRESS
@@ -141,7 +143,10 @@ class LinkUrl:
         return f"{scheme}://{self.host}:{self.port}"
 
     def __str__(self) -> str:
-        return self.mavsdk()
+        """As the user writes it (``tcp://`` for a TCP client, as the URL forms above)."""
+        if self.kind == "serial":
+            return f"serial://{self.device}:{self.baud}"
+        return f"{self.kind}://{self.host}:{self.port}"
 
 
 def _bad_url(url: str, why: str) -> LinkUrlError:
@@ -430,17 +435,25 @@ class Codec:
 
     def attitude_thrust(self, target_sys: int, target_comp: int, time_boot_ms: int,
                         q_wxyz: Sequence[float], thrust_norm: float,
-                        yaw_rate_ff: Optional[float] = None) -> bytes:
-        """SET_ATTITUDE_TARGET with attitude (FRD in NED, [w,x,y,z], normalised) and thrust;
-        type_mask 7, or 3 with ``yaw_rate_ff`` (rad/s) as body yaw-rate feed-forward."""
+                        yaw_rate_ff: Optional[float] = None,
+                        body_rates_ff: Optional[Sequence[float]] = None) -> bytes:
+        """SET_ATTITUDE_TARGET with attitude (FRD in NED, [w,x,y,z], normalised) and thrust:
+        type_mask 7 (no rates); 3 with ``yaw_rate_ff`` (rad/s) alone (PX4); 0 with
+        ``body_rates_ff`` (three body rates, rad/s, FRD) as feed-forward. ArduCopter takes
+        only all three rates or none (GCS_MAVLink_Copter.cpp,
+        handle_message_set_attitude_target: a partial mask re-initialises GUIDED), so it gets
+        7 or 0, never 3."""
         q = _unit_q(q_wxyz)
-        if yaw_rate_ff is None:
-            mask, yaw_rate = MASK_ATTITUDE_THRUST, 0.0
+        rates = [0.0, 0.0, 0.0]
+        if body_rates_ff is not None:
+            mask, rates = MASK_ATTITUDE_THRUST_RATES, [float(v) for v in _finite(body_rates_ff, "body rates")]
+        elif yaw_rate_ff is None:
+            mask = MASK_ATTITUDE_THRUST
         else:
-            mask, yaw_rate = MASK_ATTITUDE_THRUST_YAW_RATE, float(_finite([yaw_rate_ff], "yaw rate")[0])
+            mask, rates[2] = MASK_ATTITUDE_THRUST_YAW_RATE, float(_finite([yaw_rate_ff], "yaw rate")[0])
         return self.pack(self._tx.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF, target_sys, target_comp, mask, q,
-            0.0, 0.0, yaw_rate, _thrust01(thrust_norm)))
+            rates[0], rates[1], rates[2], _thrust01(thrust_norm)))
 
     def actuator_controls(self, target_sys: int, target_comp: int, time_usec: int,
                           roll: float, pitch: float, yaw: float, thrust: float) -> bytes:
@@ -570,6 +583,7 @@ class TelemetryCounters:
     accepted: int = 0  # messages from the autopilot of a type it uses, valid
     wrong_source: int = 0  # not from the target sysid/compid (or no target set yet)
     not_for_us: int = 0  # COMMAND_ACKs addressed to someone else
+    broadcast_acks: int = 0  # COMMAND_ACKs with target 0/0 (ArduCopter 4.0.x sends them), taken as ours
     non_finite: int = 0
     bad_quaternion: int = 0  # |norm - 1| > 1e-3
     bad_frame: int = 0  # ODOMETRY in a frame we do not use
@@ -629,6 +643,21 @@ class AckSample:
     progress: int
 
 
+@dataclass(frozen=True)
+class StatusText:
+    rx_s: float
+    severity: int  # MAV_SEVERITY: 0 emergency .. 7 debug
+    text: str
+
+
+def ack_is_for(target: tuple[int, int], own: tuple[int, int]) -> bool:
+    """A COMMAND_ACK addressed to us, or broadcast (0/0: ArduCopter 4.0.x answers so)."""
+    return target == own or target == (0, 0)
+
+
+STATUSTEXT_KEPT = 32  # the latest STATUSTEXTs the aggregator keeps
+
+
 # priority of each source (lower wins while it is fresh)
 _ATT_PRIORITY = {"ATTITUDE_QUATERNION": 0, "ODOMETRY": 1, "ATTITUDE": 2}
 _POS_PRIORITY = {"LOCAL_POSITION_NED": 0, "ODOMETRY": 1}
@@ -674,6 +703,7 @@ class TelemetryAggregator:
         self.landed: Optional[LandedSample] = None
         self.battery: Optional[BatterySample] = None
         self.acks: dict[int, AckSample] = {}
+        self.statustexts: list[StatusText] = []
         self._last_t: dict[str, float] = {}
 
     # --- configuration and read-out ---------------------------------------------------------
@@ -868,10 +898,30 @@ class TelemetryAggregator:
         old, self.battery = self.battery, BatterySample(rx_s, v, i, r)
         return old is None or replace(old, rx_s=rx_s) != self.battery
 
+    def statustext_since(self, rx_s: float, severity_max: int = 6) -> Optional[str]:
+        """The latest STATUSTEXT received at or after ``rx_s`` with severity up to
+        ``severity_max`` (6 = INFO), or None: the autopilot's reason for a refusal."""
+        for st in reversed(self.statustexts):
+            if st.rx_s < rx_s:
+                break
+            if st.severity <= severity_max:
+                return st.text
+        return None
+
+    def _on_statustext(self, msg: Any, rx_s: float) -> bool:
+        self._counters.accepted += 1
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        self.statustexts.append(StatusText(rx_s, int(msg.severity), _one_line(text.rstrip("\x00"))))
+        del self.statustexts[:-STATUSTEXT_KEPT]
+        return True
+
     def _on_command_ack(self, msg: Any, rx_s: float) -> bool:
-        if (msg.target_system, msg.target_component) != self._own:
+        target = (msg.target_system, msg.target_component)
+        if not ack_is_for(target, self._own):
             self._counters.not_for_us += 1
             return False
+        if target == (0, 0):
+            self._counters.broadcast_acks += 1
         self._counters.accepted += 1
         self.acks[int(msg.command)] = AckSample(rx_s, int(msg.command), int(msg.result), int(msg.progress))
         return True
@@ -885,6 +935,7 @@ class TelemetryAggregator:
         "EXTENDED_SYS_STATE": _on_extended_sys_state,
         "SYS_STATUS": _on_sys_status,
         "COMMAND_ACK": _on_command_ack,
+        "STATUSTEXT": _on_statustext,
     }
 
 
@@ -1223,7 +1274,8 @@ class MavlinkLink:
         Sent once, then re-sent up to ``retries`` times with confirmation 1, 2, ..., evenly
         over ``timeout_s`` (defaults: 4 sends 0.375 s apart). The answer is the COMMAND_ACK
         from the target for ``cmd_id`` whose target_system/target_component are ours; other
-        ACKs are ignored. MAV_RESULT_IN_PROGRESS stops the re-sending and the wait goes on
+        ACKs are ignored (a broadcast one, target 0/0, counts as ours: ArduCopter 4.0.x
+        answers so). MAV_RESULT_IN_PROGRESS stops the re-sending and the wait goes on
         for the final result; if none comes in time, IN_PROGRESS is returned. LinkTimeout
         when nothing answers.
         """
@@ -1241,7 +1293,7 @@ class MavlinkLink:
         def match(m: Message) -> Optional[int]:
             if (m.get_type() != "COMMAND_ACK" or m.command != cmd_id
                     or (m.get_srcSystem(), m.get_srcComponent()) != (tsys, tcomp)
-                    or (m.target_system, m.target_component) != own):
+                    or not ack_is_for((m.target_system, m.target_component), own)):
                 return None
             if m.result == MAV_RESULT_IN_PROGRESS:
                 in_progress[0] = True
@@ -1265,6 +1317,37 @@ class MavlinkLink:
 
     def request_message(self, msg_id: int, timeout_s: float = 1.5) -> int:
         return self.command(MAV_CMD_REQUEST_MESSAGE, (msg_id,), timeout_s)
+
+    def fetch_message(self, cmd_id: int, params: Sequence[float], msg_type: str, timeout_s: float = 1.5,
+                      match: Callable[[Message], bool] = lambda m: True) -> Optional[Message]:
+        """Send COMMAND_LONG ``cmd_id`` (re-sent twice over ``timeout_s``) and return the first
+        ``msg_type`` from the target for which ``match`` holds, or None when none comes (the
+        ACK alone does not count). For MAV_CMD_REQUEST_MESSAGE, MAV_CMD_GET_MESSAGE_INTERVAL."""
+        tsys, tcomp = self._require_target()
+
+        def resend(confirmation: int) -> None:
+            self.send(self.codec.command_long(tsys, tcomp, cmd_id, params, confirmation))
+
+        def found(m: Message) -> Optional[Message]:
+            if (m.get_type() == msg_type and (m.get_srcSystem(), m.get_srcComponent()) == (tsys, tcomp)
+                    and match(m)):
+                return m
+            return None
+
+        ok, m = self._converse(timeout_s, resend, 2, found)
+        return m if ok else None
+
+    def get_message_interval_us(self, msg_id: int, timeout_s: float = 1.0) -> Optional[int]:
+        """The vehicle's current interval for ``msg_id`` (MAV_CMD_GET_MESSAGE_INTERVAL ->
+        MESSAGE_INTERVAL: us, -1 not streamed, 0 not available), or None without an answer."""
+        m = self.fetch_message(MAV_CMD_GET_MESSAGE_INTERVAL, (msg_id,), "MESSAGE_INTERVAL", timeout_s,
+                               lambda m: m.message_id == msg_id)
+        return None if m is None else int(m.interval_us)
+
+    def set_message_interval_us(self, msg_id: int, interval_us: float, timeout_s: float = 1.5) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL with the interval as the protocol has it (us; -1 stop,
+        0 the autopilot's default). Returns the MAV_RESULT."""
+        return self.command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, float(interval_us)), timeout_s)
 
     def set_mode(self, flavour: Flavour, name: str, armed: bool, timeout_s: float = 1.5) -> int:
         """MAV_CMD_DO_SET_MODE for a mode of offboard.modes. Returns the MAV_RESULT."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
@@ -257,6 +257,87 @@ class StaleWatch:
         return self.age_s(now_s) > self.stale_after_s
 
 
+class StreamSupervisor:
+    """Each requested telemetry stream on its own: its rate, its age, and a re-request when
+    it falls behind (pure: receive times in, what to re-request out).
+
+    Another ground station on the link can change a stream's rate at any time (MAVProxy sends
+    REQUEST_DATA_STREAM(all, 4 Hz) every 15 s, which resets LOCAL_POSITION_NED on ArduPilot
+    but not ATTITUDE_QUATERNION). A stream whose latest message is older than ``late_periods``
+    of its requested period (at least ``late_min_s``) is re-requested, at most once every
+    ``retry_s``; every re-request is counted. ``as_dict`` gives, per stream, the requested and
+    measured rate, the lowest rate over any ``window_s`` window, the longest gap and the
+    re-requests (``loop.telemetry.streams`` in the JSON).
+    """
+
+    def __init__(self, requested: dict[str, tuple[int, float]], *, late_periods: float = 4.0,
+                 late_min_s: float = 0.05, retry_s: float = 1.0, window_s: float = 1.0) -> None:
+        self.requested = dict(requested)  # name -> (message id, Hz)
+        self.late_periods, self.late_min_s = float(late_periods), float(late_min_s)
+        self.retry_s, self.window_s = float(retry_s), float(window_s)
+        self._first: dict[str, float] = {}
+        self._last: dict[str, float] = {}
+        self._count = {n: 0 for n in self.requested}
+        self._max_gap = {n: 0.0 for n in self.requested}
+        self._win_start: dict[str, float] = {}
+        self._win_count = {n: 0 for n in self.requested}
+        self._min_rate: dict[str, float] = {}
+        self._asked: dict[str, float] = {}
+        self.re_requests = {n: 0 for n in self.requested}
+
+    def start(self, now_s: float) -> None:
+        """Begin supervising (after the streams were requested): ages count from here."""
+        for n in self.requested:
+            self._asked.setdefault(n, now_s)
+
+    def received(self, name: str, rx_s: float) -> None:
+        if name not in self.requested:
+            return
+        last = self._last.get(name)
+        if last is not None:
+            self._max_gap[name] = max(self._max_gap[name], rx_s - last)
+        else:
+            self._first[name] = rx_s
+            self._win_start[name] = rx_s
+        self._last[name] = rx_s
+        self._count[name] += 1
+        w0 = self._win_start[name]
+        if rx_s - w0 >= self.window_s:
+            rate = self._win_count[name] / (rx_s - w0)
+            self._min_rate[name] = min(self._min_rate.get(name, math.inf), rate)
+            self._win_start[name], self._win_count[name] = rx_s, 0
+        self._win_count[name] += 1
+
+    def age_s(self, name: str, now_s: float) -> float:
+        last = self._last.get(name)
+        return math.inf if last is None else now_s - last
+
+    def due(self, now_s: float) -> list[tuple[int, float]]:
+        """(message id, Hz) of each stream to request again now; counted as re-requests."""
+        out = []
+        for name, (mid, hz) in self.requested.items():
+            late = max(self.late_periods / hz, self.late_min_s)
+            since = self._last.get(name, self._asked.get(name, now_s))
+            if now_s - since > late and now_s - self._asked.get(name, -math.inf) >= self.retry_s:
+                self._asked[name] = now_s
+                self.re_requests[name] += 1
+                out.append((mid, hz))
+        return out
+
+    def as_dict(self, now_s: float) -> dict:
+        out = {}
+        for name, (mid, hz) in self.requested.items():
+            n, first = self._count[name], self._first.get(name)
+            span = (self._last[name] - first) if n > 1 else 0.0
+            gap = max(self._max_gap[name], self.age_s(name, now_s)) if n else math.inf
+            out[name] = {"message_id": mid, "requested_hz": hz, "received": n,
+                         "rate_hz": round(n / span, 2) if span > 0 else None,
+                         "min_rate_hz": None if name not in self._min_rate else round(self._min_rate[name], 2),
+                         "max_age_s": None if not math.isfinite(gap) else round(gap, 4),
+                         "re_requests": self.re_requests[name]}
+        return out
+
+
 # =========================================================================================
 # Safety
 # =========================================================================================
@@ -270,10 +351,13 @@ class Command:
     yaw_rate_rad_s: float
     torque_norm: np.ndarray  # -1..1 per axis (torque / vehicle torque authority)
     thrust_norm: float
+    # the desired frame's body rates, the `attitude` output's feed-forward where all three are
+    # taken (ArduCopter); zeros: none
+    rate_ff_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def is_finite(self) -> bool:
-        return math.isfinite(float(self.rate_frd_rad_s.sum() + self.q_d_wxyz.sum() + self.torque_norm.sum())
-                             + self.yaw_rate_rad_s + self.thrust_norm)
+        return math.isfinite(float(self.rate_frd_rad_s.sum() + self.q_d_wxyz.sum() + self.torque_norm.sum()
+                                   + self.rate_ff_frd_rad_s.sum()) + self.yaw_rate_rad_s + self.thrust_norm)
 
 
 class SafetyError(Exception):
@@ -362,7 +446,7 @@ class SafetyGuard:
         q = clamp_tilt(cmd.q_d_wxyz, p.tilt_max_rad)
         yaw_rate = min(max(cmd.yaw_rate_rad_s, -rmax), rmax)
         torque = np.clip(cmd.torque_norm, -1.0, 1.0)
-        out = Command(rate, q, yaw_rate, torque, thrust)
+        out = Command(rate, q, yaw_rate, torque, thrust, np.clip(cmd.rate_ff_frd_rad_s, -rmax, rmax))
         if (thrust != cmd.thrust_norm or yaw_rate != cmd.yaw_rate_rad_s or not np.array_equal(rate, cmd.rate_frd_rad_s)
                 or not np.array_equal(torque, cmd.torque_norm) or q is not cmd.q_d_wxyz and not np.array_equal(q, cmd.q_d_wxyz)):
             self.limited += 1

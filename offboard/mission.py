@@ -4,6 +4,19 @@
                                                                          LAND -> DISARM -> DONE
     any error, staleness, guard or interrupt -> FAILSAFE (Hold or Land first, then exit 1)
 
+ArduCopter switches to GUIDED before it arms (SWITCH_MODE -> ARM): it refuses to arm in
+some modes (LAND: "Arm: LAND mode not armable"), and the refusal's reason, sent as
+STATUSTEXT, is named in the failure line. PX4 arms first, then enters OFFBOARD.
+
+Take-off from the ground: straight up to ``takeoff_climb_m`` (or the trajectory start's
+altitude if higher) before any lateral motion. Until the vehicle has left the ground (the
+autopilot's landed state says so, or it rose ``liftoff_height_m`` or climbs at
+``liftoff_speed_m_s``) the action carries ``ground_hold``: the runner then commands level
+attitude and zero body rates with the controller's thrust, and holds every adaptive
+estimate. An autopilot's own rate loop integrates any rate asked for while the ground holds
+the vehicle (ArduCopter's attitude target wound to 165 deg of roll that way) and releases it
+at lift-off.
+
 PX4's offboard protocol (design/MAVLINK.md, "Offboard"): OFFBOARD is entered only while a
 setpoint fresher than COM_OF_LOSS_T (1 s) exists, so setpoints stream for ``warmup_s``
 (>= 1 s) before the switch; the switch is a MAV_CMD_DO_SET_MODE (176) confirmed by the
@@ -19,7 +32,8 @@ to stream, which COMMAND_LONG to send).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Optional
 
 import numpy as np
@@ -27,6 +41,7 @@ import numpy as np
 from offboard import modes
 from offboard.flight_params import MissionParams
 from offboard.modes import Flavour
+from offboard.geometry import yaw_of_q
 from offboard.trajectory import HoverTrajectory, Trajectory, WaypointTrajectory
 from offboard.types import Reference, VehicleState
 
@@ -82,6 +97,8 @@ class Observation:
     acks: Mapping[int, Ack] = field(default_factory=dict)  # latest COMMAND_ACK per command
     interrupt: Optional[str] = None  # e.g. "interrupted (SIGINT)"
     error: Optional[str] = None  # a guard's reason (stale, fence, NaN, ...)
+    texts: tuple[tuple[float, str], ...] = ()  # recent STATUSTEXTs (local rx time, text), oldest first
+    missing: str = ""  # while there is no state: what has not arrived
     operator: Optional[str] = None  # an operator's request (offboard.bus): "hold", "land" or "arm"
 
     def on_ground(self) -> bool:
@@ -100,6 +117,30 @@ class Action:
     exit_code: int = EXIT_DONE
     reason: str = ""
     traj_t_s: Optional[float] = None  # trajectory clock (vehicle s since FLY began)
+    ground_hold: bool = False  # TAKEOFF before lift-off: level, zero rates, adaptation held
+
+
+class TakeoffPath(Trajectory):
+    """A take-off path whose heading turns from ``yaw0_rad`` (the vehicle's, held through the
+    climb) to ``yaw1_rad`` (the trajectory's) between ``turn_start_s`` and ``turn_end_s`` by
+    the shortest way, on a minimum-jerk profile (rate and acceleration zero at both ends)."""
+
+    def __init__(self, path: Trajectory, yaw0_rad: float, yaw1_rad: float, turn_start_s: float,
+                 turn_end_s: float) -> None:
+        self.path, self.yaw0 = path, float(yaw0_rad)
+        self.dyaw = math.remainder(float(yaw1_rad) - self.yaw0, 2.0 * math.pi)
+        self.t0, self.t1 = float(turn_start_s), max(float(turn_end_s), float(turn_start_s) + 1e-3)
+        self.duration_s = path.duration_s
+
+    def sample(self, t_s: float) -> Reference:
+        ref = self.path.sample(t_s)
+        T = self.t1 - self.t0
+        u = min(max((t_s - self.t0) / T, 0.0), 1.0)
+        s = u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
+        ds = 30.0 * u * u * (1.0 - u) ** 2 / T
+        dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T)
+        return replace(ref, yaw_rad=math.remainder(self.yaw0 + self.dyaw * s, 2.0 * math.pi),
+                       yaw_rate_rad_s=self.dyaw * ds, yaw_acc_rad_s2=self.dyaw * dds)
 
 
 class _Attempt:
@@ -111,6 +152,7 @@ class _Attempt:
         self.timeout_s, self.retries = timeout_s, retries
         self.sends = 0
         self.sent_at: Optional[float] = None
+        self.first_sent_at: Optional[float] = None
         self.last_result: Optional[int] = None
 
     def step(self, obs: Observation) -> tuple[Optional[tuple[int, tuple[float, ...]]], Optional[str]]:
@@ -121,9 +163,13 @@ class _Attempt:
         if self.sent_at is None or obs.now_s - self.sent_at >= self.timeout_s:
             if self.sends > self.retries:
                 res = "no COMMAND_ACK" if self.last_result is None else f"last MAV_RESULT {self.last_result}"
-                return None, f"{self.what} not confirmed after {self.sends} attempts ({res})"
+                said = [text for rx, text in obs.texts if rx >= self.first_sent_at]
+                why = f": the autopilot says \"{said[-1]}\"" if said else ""
+                return None, f"{self.what} not confirmed after {self.sends} attempts ({res}){why}"
             self.sends += 1
             self.sent_at = obs.now_s
+            if self.first_sent_at is None:
+                self.first_sent_at = obs.now_s
             return (self.cmd, self.params), None
         return None, None
 
@@ -146,7 +192,12 @@ class Mission:
         self._hold_ref: Optional[Trajectory] = None  # position hold before the takeoff
         self._takeoff_traj: Optional[Trajectory] = None
         self._takeoff_t0: Optional[float] = None  # vehicle time
+        self._takeoff_tv: Optional[float] = None  # vehicle time of the last TAKEOFF step
+        self._tt = 0.0  # the take-off clock [s] (waits on the ground, see _takeoff_step)
         self._takeoff_len = 0.0
+        self._climb_len = 0.0  # the vertical segment's duration (0: none)
+        self._ground_z = 0.0  # NED z where the takeoff began
+        self._airborne = False
         self._fly_t0: Optional[float] = None  # vehicle time (trajectory epoch)
         self._ground_start = True
         self._failsafe_done = False
@@ -219,12 +270,21 @@ class Mission:
             self._enter(Phase.STREAM_WARMUP, obs.now_s)
             return self._stream_warmup(obs)
         if obs.now_s - self.t_phase > self.p.estimate_timeout_s:
-            return self._fail(obs, f"no valid position and attitude estimate within {self.p.estimate_timeout_s:g} s")
+            why = f" ({obs.missing})" if obs.missing else (" (telemetry stale)" if obs.state is not None else "")
+            return self._fail(obs, f"no valid position and attitude estimate within {self.p.estimate_timeout_s:g} s{why}")
         return Action(Phase.WAIT_ESTIMATE)
+
+    @property
+    def _mode_first(self) -> bool:
+        """ArduCopter: GUIDED, then arm. PX4: arm, then OFFBOARD."""
+        return self.flavour == "ardupilot"
 
     def _stream_warmup(self, obs: Observation) -> Action:
         sp, ref = self._pre_flight_setpoint(obs)
         if obs.now_s - self.t_phase >= self.p.warmup_s:
+            if self._mode_first:
+                self._enter(Phase.SWITCH_MODE, obs.now_s)
+                return self._switch_mode(obs)
             self._enter(Phase.ARM, obs.now_s)
             return self._arm(obs)
         return Action(Phase.STREAM_WARMUP, sp, ref)
@@ -232,6 +292,9 @@ class Mission:
     def _arm(self, obs: Observation) -> Action:
         sp, ref = self._pre_flight_setpoint(obs)
         if obs.armed:
+            if self._mode_first:
+                self._enter(Phase.TAKEOFF, obs.now_s)
+                return self._takeoff_step(obs)
             self._enter(Phase.SWITCH_MODE, obs.now_s)
             return self._switch_mode(obs)
         if not self.p.arm and not self._operator_arm:  # the pilot (or the operator) arms
@@ -248,6 +311,9 @@ class Mission:
         sp, ref = self._pre_flight_setpoint(obs)
         target = modes.offboard_mode(self.flavour)
         if obs.mode == target:
+            if self._mode_first and not obs.armed:
+                self._enter(Phase.ARM, obs.now_s)
+                return self._arm(obs)
             self._enter(Phase.TAKEOFF, obs.now_s)
             return self._takeoff_step(obs)
         cmd, err = self._attempt_for(f"switch to {target}", self._mode_cmd(target, bool(obs.armed))).step(obs)
@@ -255,30 +321,88 @@ class Mission:
             return self._fail(obs, err)
         return Action(Phase.SWITCH_MODE, sp, ref, command=cmd)
 
+    def _takeoff_path(self, p0: np.ndarray, yaw0: float) -> None:
+        """From ``p0`` to the trajectory's start: on a ground start straight up first (to
+        ``takeoff_climb_m`` above ``p0``, or the start's altitude if that is higher), then
+        across at that altitude, then to the start; minimum-jerk segments at rest at each
+        corner (peak speed ``takeoff_speed_m_s``)."""
+        first = self.trajectory.sample(0.0)
+        start = first.pos_ned_m
+        pts = [tuple(float(v) for v in p0)]
+        if self._ground_start:
+            z_up = min(float(start[2]), float(p0[2]) - self.p.takeoff_climb_m)  # NED: up is negative
+            for corner in ((p0[0], p0[1], z_up), (start[0], start[1], z_up)):
+                if math.dist(corner, pts[-1]) > 1e-3:
+                    pts.append(tuple(float(v) for v in corner))
+        if math.dist(tuple(start), pts[-1]) > 1e-3:
+            pts.append(tuple(float(v) for v in start))
+        self._climb_len = 0.0
+        if len(pts) == 1:
+            self._takeoff_len = 0.0
+            self._takeoff_traj = HoverTrajectory(pts[0], first.yaw_rad)
+            return
+        if len(pts) == 2 and not self._ground_start:  # in the air: one segment, as before
+            seg = max(math.dist(pts[0], pts[1]) / self.p.takeoff_speed_m_s * 1.875, self.p.takeoff_time_min_s)
+            self._takeoff_traj = WaypointTrajectory(pts, segment_time_s=seg, yaw_rad=first.yaw_rad)
+        else:
+            self._takeoff_traj = WaypointTrajectory(pts, cruise_speed_m_s=self.p.takeoff_speed_m_s,
+                                                    yaw_rad=first.yaw_rad)
+            if pts[1][0] == pts[0][0] and pts[1][1] == pts[0][1]:
+                self._climb_len = self._takeoff_traj.segment_times_s[0]
+        self._takeoff_len = self._takeoff_traj.duration_s
+        if self._ground_start:  # hold the heading the vehicle has through the climb, turn after it
+            self._takeoff_traj = TakeoffPath(self._takeoff_traj, yaw0, first.yaw_rad, self._climb_len,
+                                             max(self._takeoff_len, self._climb_len + 1.0))
+
+    def _on_ground_now(self, obs: Observation) -> bool:
+        """TAKEOFF: has the vehicle not left the ground yet? Latched once it has."""
+        if self._airborne or not self._ground_start:
+            return False
+        st = obs.state
+        height = self._ground_z - float(st.pos_ned_m[2])
+        climb = -float(st.vel_ned_m_s[2])
+        if height > 3.0 * self.p.liftoff_height_m:
+            self._airborne = True  # clearly up, whatever a land detector still says
+        elif obs.landed_state == MAV_LANDED_STATE_ON_GROUND:
+            return True
+        elif height > self.p.liftoff_height_m or climb > self.p.liftoff_speed_m_s:
+            self._airborne = True
+        return not self._airborne
+
     def _takeoff_step(self, obs: Observation) -> Action:
         t_v = obs.state.t_s
         if self._takeoff_traj is None:
-            start = self.trajectory.sample(0.0).pos_ned_m
             p0 = obs.state.pos_ned_m if self._hold_ref is None else self._hold_ref.sample(0.0).pos_ned_m
-            dist = float(np.linalg.norm(start - p0))
-            if not self.p.takeoff or dist < 1e-3:
-                self._takeoff_len = 0.0
-                self._takeoff_traj = HoverTrajectory(tuple(float(v) for v in start), 0.0)
-            else:
-                # minimum-jerk segment from where it is to the trajectory start (peak speed
-                # = takeoff_speed_m_s), then a hover there for takeoff_settle_s
-                seg = max(dist / self.p.takeoff_speed_m_s * 1.875, self.p.takeoff_time_min_s)
-                self._takeoff_traj = WaypointTrajectory([tuple(p0), tuple(start)], segment_time_s=seg)
-                self._takeoff_len = seg
+            self._ground_z = float(obs.state.pos_ned_m[2])
             if not self.p.takeoff and self._ground_start:
                 return self._fail(obs, "on the ground and mission.takeoff is false")
-            self._takeoff_t0 = t_v
-        tt = t_v - self._takeoff_t0
+            if not self.p.takeoff:
+                start = self.trajectory.sample(0.0)
+                self._takeoff_len = 0.0
+                self._takeoff_traj = HoverTrajectory(tuple(float(v) for v in start.pos_ned_m), start.yaw_rad)
+            else:
+                self._takeoff_path(p0, yaw_of_q(obs.state.q_wxyz))
+            self._takeoff_t0 = self._takeoff_tv = t_v
+            self._tt = 0.0
+        hold = self._on_ground_now(obs)
+        # the take-off clock: on the ground it waits while the reference is ground_lead_m up
+        # (an autopilot spools its motors up before the vehicle can leave; the reference must
+        # not run away meanwhile), then it runs on
+        step = t_v - self._takeoff_tv
+        self._takeoff_tv = t_v
+        if not (hold and self._ground_z - float(self._takeoff_traj.sample(self._tt).pos_ned_m[2])
+                >= self.p.ground_lead_m):
+            self._tt += step
+        tt = self._tt
+        if hold and t_v - self._takeoff_t0 > self._climb_len + self.p.liftoff_timeout_s:
+            return self._fail(obs, f"no lift-off within {self._climb_len + self.p.liftoff_timeout_s:.1f} s of "
+                                   f"the climb's start (check the hover throttle and the thrust limits)")
         if tt >= self._takeoff_len + (self.p.takeoff_settle_s if self._takeoff_len > 0 else 0.0):
             self._fly_t0 = t_v
             self._enter(Phase.FLY, obs.now_s)
             return self._fly(obs)
-        return Action(Phase.TAKEOFF, Setpoint.TRACK, self._takeoff_traj.sample(tt), traj_t_s=tt - self._takeoff_len)
+        return Action(Phase.TAKEOFF, Setpoint.TRACK, self._takeoff_traj.sample(tt), traj_t_s=tt - self._takeoff_len,
+                      ground_hold=hold)
 
     def _fly(self, obs: Observation) -> Action:
         t = obs.state.t_s - self._fly_t0
@@ -338,7 +462,7 @@ class Mission:
         elif obs.operator in ("hold", "land") and self.phase in (Phase.TAKEOFF, Phase.FLY):
             t_v = obs.state.t_s
             ref = (self.trajectory.sample(t_v - self._fly_t0) if self.phase == Phase.FLY
-                   else self._takeoff_traj.sample(t_v - self._takeoff_t0))
+                   else self._takeoff_traj.sample(self._tt))
             self._end_ref = HoverTrajectory(tuple(float(v) for v in ref.pos_ned_m), ref.yaw_rad).sample(0.0)
             self._enter(Phase.HOLD if obs.operator == "hold" else Phase.LAND, obs.now_s)
 

@@ -3,9 +3,11 @@
 
 - ``rates``: SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude), body rates FRD [rad/s] =
   the sliding-manifold rate ``w_cmd``, thrust 0..1 through the thrust curve.
-- ``attitude``: SET_ATTITUDE_TARGET with ``q_d`` (FRD in NED, [w,x,y,z]) and thrust; type
-  mask 3 with the yaw-rate feed-forward (the body z component of ``w_d``, PX4 reads it as
-  such; mask 7 would drop it).
+- ``attitude``: SET_ATTITUDE_TARGET with ``q_d`` (FRD in NED, [w,x,y,z]) and thrust. PX4:
+  type mask 3 with the yaw-rate feed-forward (the body z component of ``w_d``; mask 7 would
+  drop it). ArduCopter: type mask 0 with all three body rates of ``w_d`` as feed-forward
+  (its ``input_quaternion(q, ang_vel_body)``): it takes all three rates or none, and a
+  partial mask such as 3 re-initialises GUIDED on every message.
 - ``torque``: SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..2] = torque / the vehicle's
   torque authority per axis (:func:`torque_authority_nm`), controls[3] = thrust 0..1.
   Only the bundled vehicle takes it (PX4 >= 1.14 removed the message's handling).
@@ -52,6 +54,7 @@ def command_of(out: ControlOutput, authority_nm: np.ndarray) -> Command:
         yaw_rate_rad_s=float(out.w_d_frd_rad_s[2]),
         torque_norm=np.asarray(out.torque_frd_nm, dtype=float) / authority_nm,
         thrust_norm=float(out.thrust_norm),
+        rate_ff_frd_rad_s=np.asarray(out.w_d_frd_rad_s, dtype=float),
     )
 
 
@@ -59,6 +62,15 @@ def idle_command(thrust_norm: float) -> Command:
     """On the ground before take-off: level, no rotation, idle thrust."""
     z = np.zeros(3)
     return Command(z, np.array([1.0, 0.0, 0.0, 0.0]), 0.0, z, float(thrust_norm))
+
+
+def ground_command(thrust_norm: float, yaw_rad: float) -> Command:
+    """Take-off before lift-off: the controller's thrust, but level at the vehicle's own
+    heading with zero body rates and no torque, so that neither the autopilot's rate loop
+    nor its attitude target winds up while the ground holds the vehicle."""
+    z = np.zeros(3)
+    half = 0.5 * float(yaw_rad)
+    return Command(z, np.array([np.cos(half), 0.0, 0.0, np.sin(half)]), 0.0, z, float(thrust_norm))
 
 
 Encoder = Callable[[Codec, tuple[int, int], int, Command, Flavour, bool], bytes]
@@ -73,6 +85,9 @@ def encode_rates(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Comma
 def encode_attitude(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Command, flavour: Flavour,
                     guid_thrust: bool) -> bytes:
     t = thrust_field(flavour, cmd.thrust_norm, guid_thrust)
+    if flavour == "ardupilot":  # all three body rates or none (a partial mask is refused)
+        return codec.attitude_thrust(target[0], target[1], time_ms, cmd.q_d_wxyz, t,
+                                     body_rates_ff=cmd.rate_ff_frd_rad_s)
     return codec.attitude_thrust(target[0], target[1], time_ms, cmd.q_d_wxyz, t, yaw_rate_ff=cmd.yaw_rate_rad_s)
 
 

@@ -191,7 +191,20 @@ class Cascade:
             f_new.u_prev = None if f_old.u_prev is None else list(f_old.u_prev)
         self.last = old.last
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, hold: bool = False) -> ControlOutput:
+        """One step. ``hold``: the vehicle still sits on the ground (take-off before lift-off):
+        the outputs are computed, but every adaptive estimate (n_hat, d_hat, K_hat) keeps its
+        value and the desired-rate filter restarts, so nothing winds up against the ground."""
+        if hold:
+            kept = (list(self.position.n_hat), list(self.position.d_hat), list(self.attitude.K_hat))
+            out = self._update(state, ref, dt_s)
+            self.position.n_hat, self.position.d_hat, self.attitude.K_hat = kept
+            self.rate_filter.reset()
+            self._rotors_sat = self._pos_sat = False
+            return out
+        return self._update(state, ref, dt_s)
+
+    def _update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
         # Inputs as Python floats once; a sum is finite only if every term is.
         p, v = state.pos_ned_m.tolist(), state.vel_ned_m_s.tolist()
         q, w = state.q_wxyz.tolist(), state.rate_frd_rad_s.tolist()
