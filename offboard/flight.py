@@ -30,7 +30,7 @@ from offboard.outputs import ENCODERS, command_of, ground_command, idle_command,
 from offboard.rt import RealtimeError, policy_name, realtime
 from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
-from offboard.types import ControlOutput
+from offboard.types import ControlOutput, Reference
 
 # the `rates` output's attitude loop gain above which `fly` warns (README, "Presets and tuning":
 # Table 3's 38 rad/s made the bundled PX4-like rate loop oscillate by +-13 deg, 7.7 flies)
@@ -65,6 +65,7 @@ class CycleCommand:
     vclock: VehicleClock
     authority: tuple
     idle_thrust: float
+    carry_reference: bool = False  # the `position` output: the command carries the reference
     last_state_t: Optional[float] = None
     last_cmd: Optional[Command] = None  # the last command actually sent (set by the runner)
     last_out: Optional[ControlOutput] = None
@@ -82,6 +83,8 @@ class CycleCommand:
                 self.last_out = out
                 if not out.valid:
                     raw = _nan_command()
+                elif self.carry_reference:  # the autopilot flies the reference itself
+                    raw = replace(command_of(out, self.authority), reference=act.reference)
                 elif act.ground_hold:
                     raw = ground_command(out.thrust_norm, yaw_of_q(state.q_wxyz))
                 else:
@@ -98,6 +101,9 @@ class CycleCommand:
                 self.vclock.step(state.t_s)
                 self.last_state_t = state.t_s
             cmd = idle_command(self.idle_thrust)
+            if self.carry_reference:  # the autopilot's own position control: stay where it is
+                z = np.zeros(3)
+                cmd = replace(cmd, reference=Reference(state.pos_ned_m.copy(), z, z, yaw_rad=yaw_of_q(state.q_wxyz)))
         return act, cmd, out, dt, new_state
 
     def logged_output(self, out, act):
@@ -194,7 +200,7 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
             try:
                 version = _firmware_version(link, flavour, log)
                 guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, version, changes, log)
-                if flavour == "ardupilot" and mp.disable_angle_boost:
+                if flavour == "ardupilot" and mp.disable_angle_boost and output != "position":
                     _angle_boost_off(link, changes, log)
                 if mp.hover_throttle_param:
                     cfg = _hover_from_params(link, flavour, cfg, log)
@@ -316,7 +322,7 @@ def _thrust_semantics(link, flavour, output, allow_set, version, changes: Vehicl
     """ArduPilot: SET_ATTITUDE_TARGET.thrust is thrust only with GUID_OPTIONS bit 3 (8);
     read it, set it when allowed, refuse to fly otherwise (design/MAVLINK.md). ArduCopter
     before 4.1 has no GUID_OPTIONS: thrust is always a climb rate there."""
-    if flavour != "ardupilot" or output == "torque":
+    if flavour != "ardupilot" or output in ("torque", "position"):
         return False
     bit = L.GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST
     try:
@@ -399,7 +405,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     if bus is not None:
         traj = bus.wrap(traj)  # switchable by <ns>/cmd/trajectory
     duration = duration_s or mp.duration_s or cfg.sim.duration_s
-    mission = Mission(mp, flavour, traj, duration, sp.failsafe_mode)
+    mission = Mission(mp, flavour, traj, duration, sp.failsafe_mode,
+                      autopilot_takeoff=cfg.controller.output == "position" and flavour == "ardupilot")
     cascade = Cascade(cfg)
     authority = torque_authority_nm(cfg.vehicle)
     guard = SafetyGuard(sp)
@@ -418,7 +425,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
         link._wait(seconds)  # noqa: SLF001 - see report: MavlinkLink lacks a public wait
         feed(link.poll(), clock())
 
-    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust)
+    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust,
+                        carry_reference=cfg.controller.output == "position")
     last_hb = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
@@ -478,10 +486,10 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES \
                     and not act.ground_hold:
                 lim = out.limits
-                sat_reason = satwatch.observe(t_cycle, bool(
+                off_track = float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m
+                sat_reason = satwatch.observe(t_cycle, off_track if step.carry_reference else bool(
                     lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
-                    or cmd.thrust_norm >= sp.thrust_max_norm
-                    or float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m))
+                    or cmd.thrust_norm >= sp.thrust_max_norm or off_track))
             t_tx = None
             if cmd is not None:
                 try:
@@ -597,10 +605,14 @@ def _figures(cols: dict, cfg) -> dict:
 
 
 def accepted(figures: dict, cfg) -> bool:
+    """The acceptance bounds; the ``position`` output (the autopilot's own position control)
+    is judged on position alone (the cascade's attitude error is not what it flies)."""
     acc = cfg.acceptance
-    return bool(figures and not figures.get("nan") and figures.get("pos_rmse_settled_m") is not None
-                and figures["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max
-                and figures.get("att_err_max_settled") is not None
+    pos_ok = bool(figures and not figures.get("nan") and figures.get("pos_rmse_settled_m") is not None
+                  and figures["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max)
+    if cfg.controller.output == "position":
+        return pos_ok
+    return bool(pos_ok and figures.get("att_err_max_settled") is not None
                 and figures["att_err_max_settled"] <= acc.att_err_max_settled_max)
 
 

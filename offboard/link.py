@@ -455,6 +455,17 @@ class Codec:
             int(time_boot_ms) & 0xFFFFFFFF, target_sys, target_comp, mask, q,
             rates[0], rates[1], rates[2], _thrust01(thrust_norm)))
 
+    def position_target(self, target_sys: int, target_comp: int, time_boot_ms: int, pos_ned_m: Sequence[float],
+                        vel_ned_m_s: Sequence[float], acc_ned_m_s2: Sequence[float], yaw_rad: float,
+                        yaw_rate_rad_s: float) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED (#84) in MAV_FRAME_LOCAL_NED with position, velocity,
+        acceleration, yaw and yaw rate all used (type_mask 0): the autopilot's own position
+        control flies the reference (the baseline of the ``position`` output)."""
+        v = _finite([*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2, yaw_rad, yaw_rate_rad_s], "position target")
+        return self.pack(self._tx.set_position_target_local_ned_encode(
+            int(time_boot_ms) & 0xFFFFFFFF, target_sys, target_comp, _mavlink.MAV_FRAME_LOCAL_NED, 0,
+            *[float(x) for x in v]))
+
     def actuator_controls(self, target_sys: int, target_comp: int, time_usec: int,
                           roll: float, pitch: float, yaw: float, thrust: float) -> bytes:
         """SET_ACTUATOR_CONTROL_TARGET group 0: normalised roll/pitch/yaw torque (-1..1,

@@ -24,7 +24,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from offboard.flight_params import SafetyParams
-from offboard.types import VehicleState
+from offboard.types import Reference, VehicleState
 
 Clock = Callable[[], float]
 Sleep = Callable[[float], None]
@@ -354,6 +354,8 @@ class Command:
     # the desired frame's body rates, the `attitude` output's feed-forward where all three are
     # taken (ArduCopter); zeros: none
     rate_ff_frd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # the `position` output (the autopilot's own position control): the reference it is sent
+    reference: Optional[Reference] = None
 
     def is_finite(self) -> bool:
         return math.isfinite(float(self.rate_frd_rad_s.sum() + self.q_d_wxyz.sum() + self.torque_norm.sum()
@@ -446,7 +448,7 @@ class SafetyGuard:
         q = clamp_tilt(cmd.q_d_wxyz, p.tilt_max_rad)
         yaw_rate = min(max(cmd.yaw_rate_rad_s, -rmax), rmax)
         torque = np.clip(cmd.torque_norm, -1.0, 1.0)
-        out = Command(rate, q, yaw_rate, torque, thrust, np.clip(cmd.rate_ff_frd_rad_s, -rmax, rmax))
+        out = Command(rate, q, yaw_rate, torque, thrust, np.clip(cmd.rate_ff_frd_rad_s, -rmax, rmax), cmd.reference)
         if (thrust != cmd.thrust_norm or yaw_rate != cmd.yaw_rate_rad_s or not np.array_equal(rate, cmd.rate_frd_rad_s)
                 or not np.array_equal(torque, cmd.torque_norm) or q is not cmd.q_d_wxyz and not np.array_equal(q, cmd.q_d_wxyz)):
             self.limited += 1

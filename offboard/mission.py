@@ -45,6 +45,7 @@ from offboard.geometry import yaw_of_q
 from offboard.trajectory import HoverTrajectory, Trajectory, WaypointTrajectory
 from offboard.types import Reference, VehicleState
 
+MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_RESULT_ACCEPTED = 0
@@ -178,8 +179,14 @@ class Mission:
     """The sequence for one flight. ``step(obs)`` once per loop cycle."""
 
     def __init__(self, p: MissionParams, flavour: Flavour, trajectory: Trajectory, duration_s: float,
-                 failsafe_mode: str = "land") -> None:
+                 failsafe_mode: str = "land", autopilot_takeoff: bool = False) -> None:
+        """``autopilot_takeoff``: on a ground start the climb is the autopilot's own
+        (MAV_CMD_NAV_TAKEOFF, ArduCopter GUIDED: it does not leave the ground for position
+        targets); the reference then goes on from the top of the climb."""
         self.p = p
+        self.autopilot_takeoff = autopilot_takeoff
+        self._ap_takeoff_sent: Optional[float] = None
+        self._ap_takeoff_done = False
         self.flavour = flavour
         self.trajectory = trajectory
         self.duration_s = float(duration_s)
@@ -384,6 +391,8 @@ class Mission:
                 self._takeoff_path(p0, yaw_of_q(obs.state.q_wxyz))
             self._takeoff_t0 = self._takeoff_tv = t_v
             self._tt = 0.0
+        if self.autopilot_takeoff and self._ground_start and not self._ap_takeoff_done and self._climb_len > 0:
+            return self._autopilot_climb(obs)
         hold = self._on_ground_now(obs)
         # the take-off clock: on the ground it waits while the reference is ground_lead_m up
         # (an autopilot spools its motors up before the vehicle can leave; the reference must
@@ -403,6 +412,28 @@ class Mission:
             return self._fly(obs)
         return Action(Phase.TAKEOFF, Setpoint.TRACK, self._takeoff_traj.sample(tt), traj_t_s=tt - self._takeoff_len,
                       ground_hold=hold)
+
+    def _autopilot_climb(self, obs: Observation) -> Action:
+        """MAV_CMD_NAV_TAKEOFF to the top of the vertical segment; stream nothing meanwhile."""
+        top = self._takeoff_traj.sample(self._climb_len).pos_ned_m
+        height = self._ground_z - float(top[2])
+        if float(obs.state.pos_ned_m[2]) <= float(top[2]) + 0.1:
+            self._ap_takeoff_done, self._airborne = True, True
+            self._tt = self._climb_len
+            self._takeoff_tv = obs.state.t_s
+            return Action(Phase.TAKEOFF, Setpoint.TRACK, self._takeoff_traj.sample(self._tt),
+                          traj_t_s=self._tt - self._takeoff_len)
+        ack = obs.acks.get(MAV_CMD_NAV_TAKEOFF)
+        accepted = ack is not None and self._ap_takeoff_sent is not None and ack.rx_s >= self._ap_takeoff_sent \
+            and ack.result == MAV_RESULT_ACCEPTED
+        limit = self._climb_len + self.p.liftoff_timeout_s + 10.0
+        if obs.now_s - self.t_phase > limit:
+            return self._fail(obs, f"the autopilot's take-off to {height:.1f} m not done within {limit:.0f} s")
+        cmd = None
+        if not accepted and (self._ap_takeoff_sent is None or obs.now_s - self._ap_takeoff_sent >= self.p.command_timeout_s):
+            self._ap_takeoff_sent = obs.now_s
+            cmd = (MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, 0.0, 0.0, height))
+        return Action(Phase.TAKEOFF, Setpoint.NONE, command=cmd)
 
     def _fly(self, obs: Observation) -> Action:
         t = obs.state.t_s - self._fly_t0

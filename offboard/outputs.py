@@ -12,6 +12,9 @@
   torque authority per axis (:func:`torque_authority_nm`), controls[3] = thrust 0..1.
   Only the bundled vehicle takes it (PX4 >= 1.14 removed the message's handling).
 
+- ``position``: the autopilot's own position control as a baseline: SET_POSITION_TARGET_LOCAL_NED
+  with the reference's position, velocity, acceleration, yaw and yaw rate (type mask 0).
+
 Thrust field semantics: PX4 reads SET_ATTITUDE_TARGET.thrust as normalised thrust;
 ArduCopter as climb rate unless GUID_OPTIONS bit 3 is set, which ``link.thrust_field``
 enforces (raises ThrustSemanticsError rather than fly thrust as a climb rate).
@@ -30,7 +33,7 @@ from offboard.modes import Flavour
 from offboard.params import VehicleParams
 from offboard.types import ControlOutput
 
-OUTPUTS = ("rates", "attitude", "torque")
+OUTPUTS = ("rates", "attitude", "torque", "position")
 
 
 def torque_authority_nm(v: VehicleParams) -> np.ndarray:
@@ -98,4 +101,12 @@ def encode_torque(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Comm
                                    float(tq[2]), cmd.thrust_norm)
 
 
-ENCODERS: dict[str, Encoder] = {"rates": encode_rates, "attitude": encode_attitude, "torque": encode_torque}
+def encode_position(codec: Codec, target: tuple[int, int], time_ms: int, cmd: Command, flavour: Flavour,
+                    guid_thrust: bool) -> bytes:
+    ref = cmd.reference
+    return codec.position_target(target[0], target[1], time_ms, ref.pos_ned_m, ref.vel_ned_m_s, ref.acc_ned_m_s2,
+                                 ref.yaw_rad, ref.yaw_rate_rad_s)
+
+
+ENCODERS: dict[str, Encoder] = {"rates": encode_rates, "attitude": encode_attitude, "torque": encode_torque,
+                                "position": encode_position}

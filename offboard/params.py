@@ -116,7 +116,10 @@ class AttitudeGains:
 @dataclass(frozen=True)
 class ControllerConfig:
     rate_hz: float = _f(100.0, gt=0.0, le=2000.0)
-    output: Literal["rates", "attitude", "torque"] = "rates"
+    # "position": not our controller but the autopilot's own position control, as a baseline
+    # (SET_POSITION_TARGET_LOCAL_NED of the same reference; the cascade runs beside it only so
+    # that the error figures are computed the same way)
+    output: Literal["rates", "attitude", "torque", "position"] = "rates"
     dt_max_s: float = _f(0.1, gt=0.0)  # dt is clamped to this
     # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.rt); 0: normal
     # scheduling. Asked for and not permitted -> a one-line error, not a silent fallback.
