@@ -1,0 +1,103 @@
+"""`offboard fly` against the bundled ArduPilot flavour over real UDP on 127.0.0.1: the torque
+output refused before anything is armed, the take-off from the ground, and what the flight
+changed on the vehicle put back (or kept, when the config says so). Bounded time; every
+process is stopped."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = str(REPO / "config" / "default.yaml")
+SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",
+         "--set", "controller.rate_hz=100", "--set", "sim.settle_time_s=1", "--set", "sim.att_settle_time_s=1",
+         "--set", "acceptance.pos_rmse_settled_m_max=0.2", "--set", "acceptance.att_err_max_settled_max=0.05",
+         "--set", "mission.takeoff_settle_s=0.5", "--set", "mission.set_guid_options=true"]
+
+
+@pytest.fixture
+def ardupilot(tmp_path):
+    port = free_udp_port()
+    proc, info = start_vehicle(vehicle_command(port, "ardupilot", CONFIG, tmp_path / "vehicle"))
+    try:
+        yield port, tmp_path
+    finally:
+        stop_vehicle(proc)
+
+
+def _fly(port, *args, timeout=90.0):
+    cmd = [sys.executable, "-m", "offboard", "fly", "--url", f"udpin://127.0.0.1:{port}", "--config", CONFIG, *args]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=timeout)
+    return p.returncode, p.stdout, p.stderr
+
+
+def _events(tmp):
+    path = tmp / "vehicle" / "vehicle.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _param(port, name, timeout=5.0):
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250, source_component=190)
+    try:
+        deadline = time.monotonic() + timeout
+        conn.wait_heartbeat(timeout=timeout)
+        while time.monotonic() < deadline:
+            conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+            m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is not None and m.param_id == name:
+                return m.param_value
+        raise AssertionError(f"no PARAM_VALUE for {name}")
+    finally:
+        conn.close()
+
+
+@pytest.mark.network
+def test_torque_output_refused_on_ardupilot_before_arming(ardupilot):
+    port, tmp = ardupilot
+    rc, out, err = _fly(port, *SHORT, "--set", "controller.output=torque", "--duration", "2")
+    assert rc == 2, err
+    assert err.strip().splitlines()[-1].endswith(
+        "ArduCopter does not take SET_ACTUATOR_CONTROL_TARGET (the torque output): "
+        "fly it with --output rates or --output attitude")
+    assert "Traceback" not in err
+    assert not [e for e in _events(tmp) if e.get("type") == "event" and e["kind"] == "arm"]
+    assert not [e for e in _events(tmp) if e.get("type") == "event" and e["kind"] == "param"]  # nothing changed
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("restore", [True, False])
+def test_guided_options_put_back_after_the_flight_unless_kept(ardupilot, restore):
+    port, tmp = ardupilot
+    rc, out, err = _fly(port, *SHORT, "--duration", "3", "--json", "--set", f"mission.restore_on_exit={str(restore).lower()}")
+    assert rc == 0, err[-2000:]
+    fig = json.loads(out)
+    phases = [p["phase"] for p in fig["phases"]]
+    # ArduCopter: GUIDED first, then arm
+    assert phases[:5] == ["WAIT_ESTIMATE", "STREAM_WARMUP", "SWITCH_MODE", "ARM", "TAKEOFF"]
+    assert fig["exit_reason"] == "landed"
+    assert "set GUID_OPTIONS 0 -> 8" in err
+    value = _param(port, "GUID_OPTIONS")
+    if restore:
+        assert value == 0 and "restored on the vehicle: GUID_OPTIONS 8 -> 0" in err
+    else:
+        assert value == 8 and "kept on the vehicle (mission.restore_on_exit is false): GUID_OPTIONS = 8" in err
+    streams = fig["loop"]["telemetry"]["streams"]
+    assert set(streams) == {"ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"}
+    assert streams["LOCAL_POSITION_NED"]["rate_hz"] == pytest.approx(100.0, rel=0.2)
+    assert streams["LOCAL_POSITION_NED"]["re_requests"] == 0
+    # the vehicle's own log: GUIDED before it armed
+    kinds = [(e["kind"], e["data"].get("new")) for e in _events(tmp) if e.get("type") == "event"]
+    assert kinds.index(("mode", "GUIDED")) < [k for k, _ in kinds].index("arm")
