@@ -5,41 +5,35 @@ passes the simulated time ``t`` (seconds since the vehicle booted) into every ca
 state change is returned as an :class:`Event` (drained with :meth:`Autopilot.drain_events`);
 nothing here logs.
 
-Behaviour, per flavour (design/MAVLINK.md, "Offboard"):
+This module is the PX4 flavour and the machinery both flavours share; the ArduCopter flavour
+is :class:`sim_bridge.ardupilot.ArduCopter`, a subclass that overrides the hooks below
+(``_param_specs``, ``_arm_refusal``, ``_fly``, ``_flavour_failsafes`` ...).
 
-- PX4: boots in HOLD (AUTO.LOITER). OFFBOARD is accepted only while a valid setpoint fresher
-  than ``COM_OF_LOSS_T`` exists, else ``MAV_RESULT_TEMPORARILY_REJECTED``; setpoints are
-  received (and keep the stream alive) in every mode but act only in OFFBOARD. When the
-  stream is older than ``COM_OF_LOSS_T`` in OFFBOARD the vehicle falls back to HOLD (its own
-  position hold) and, after ``SIM_FS_LAND_T`` in that failsafe hold, to LAND. (Real PX4's
-  fallback is ``COM_OBL_RC_ACT``; without RC that is Hold. The hold-then-land timer is a
-  bundled-vehicle parameter, not PX4's.)
-- ArduPilot (ArduCopter): boots in LOITER. SET_ATTITUDE_TARGET acts in GUIDED and
-  GUIDED_NOGPS; thrust is a climb rate (0.5 = hold, ``WPNAV_SPEED_UP``/``_DN``) unless
-  ``GUID_OPTIONS`` bit 3 (8) is set; body rates are all three or none. With no target for
-  ``GUID_TIMEOUT`` ArduCopter levels the vehicle and holds zero climb rate, staying in GUIDED;
-  the bundled vehicle then switches to LAND after ``SIM_FS_LAND_T`` (its own addition).
-- Both: auto-disarm on the ground (PX4 ``COM_DISARM_LAND`` after a landing,
-  ``COM_DISARM_PRFLT`` when it never took off; ArduPilot ``DISARM_DELAY``); disarming in
-  the air needs the force magic 21196; arming needs a finite state.
+PX4 (design/MAVLINK.md, "Offboard"): boots in HOLD (AUTO.LOITER). OFFBOARD is accepted only
+while a valid setpoint fresher than ``COM_OF_LOSS_T`` exists, else
+``MAV_RESULT_TEMPORARILY_REJECTED``; setpoints are received (and keep the stream alive) in
+every mode but act only in OFFBOARD. When the stream is older than ``COM_OF_LOSS_T`` in
+OFFBOARD the vehicle falls back to HOLD (its own position hold) and, after ``SIM_FS_LAND_T``
+in that failsafe hold, to LAND. (Real PX4's fallback is ``COM_OBL_RC_ACT``; without RC that
+is Hold. The hold-then-land timer is a bundled-vehicle parameter, not PX4's.) Auto-disarm on
+the ground: ``COM_DISARM_LAND`` after a landing, ``COM_DISARM_PRFLT`` when it never took off;
+disarming in the air needs the force magic 21196; arming needs a finite state.
 
 Setpoint checks (a rejected setpoint is counted and never reaches the physics):
-non-finite values, quaternion with ``| |q| - 1 | > 1e-3`` (ArduPilot's check, applied to
-both flavours), a target system/component that is neither ours nor 0, a type mask that uses
-neither attitude nor rates (PX4 takes nothing from it, not even proof of life), ArduPilot
-partial body rates, SET_ACTUATOR_CONTROL_TARGET group other than 0 or controls outside -1..1
-(thrust outside 0..1).
+non-finite values, quaternion with ``| |q| - 1 | > 1e-3``, a target system/component that is
+neither ours nor 0, a type mask that uses neither attitude nor rates (PX4 takes nothing from
+it, not even proof of life), SET_ACTUATOR_CONTROL_TARGET group other than 0 or controls
+outside -1..1 (thrust outside 0..1).
 
 SET_ACTUATOR_CONTROL_TARGET (group 0: roll, pitch, yaw torque in -1..1 of the vehicle's
 per-axis authority, thrust 0..1 through the thrust curve) is the paper's torque loop. PX4
-removed the message in v1.14; only this bundled vehicle (and old PX4) takes it. It acts in
-the flavour's offboard mode (OFFBOARD / GUIDED, GUIDED_NOGPS).
+removed the message in v1.14; only this bundled vehicle (and old PX4) takes it, in OFFBOARD.
+ArduCopter has no handler for it at all (the ArduCopter flavour ignores it).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
@@ -48,8 +42,10 @@ import numpy as np
 from offboard import modes
 from offboard.allocation import Mixer, ThrustCurve, allocation_matrix
 from offboard.control.px4 import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
-from offboard.geometry import q_from_euler_rpy, yaw_of_q
+from offboard.geometry import yaw_of_q
 from offboard.params import VehicleParams
+from sim_bridge.ap_params import (ParamSpec, ParamTable, decode_param_value,  # noqa: F401 (re-exported)
+                                   encode_param_value)
 
 Flavour = Literal["px4", "ardupilot"]
 
@@ -63,25 +59,19 @@ IGNORE_THROTTLE, IGNORE_ATTITUDE = 64, 128
 ARM_FORCE_MAGIC = 21196
 GUID_OPTIONS_THRUST = 8  # ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
 
+# MAV_SEVERITY (common.xml)
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
+
 UNIT_Q_TOL = 1e-3
+# Setpoint counters. The last three are ArduCopter's: a SET_ATTITUDE_TARGET outside GUIDED,
+# one with the throttle ignored (GUIDED re-initialised), a SET_ACTUATOR_CONTROL_TARGET.
 REJECT_KINDS = ("nonfinite", "non_unit_q", "wrong_target", "unsupported_mask", "partial_rates",
-                "bad_group", "out_of_range")
+                "bad_group", "out_of_range", "not_guided", "throttle_ignored", "ignored_actuator")
 
 
 # =========================================================================================
 # Parameters
 # =========================================================================================
-
-@dataclass(frozen=True)
-class ParamSpec:
-    name: str  # at most 16 characters (PARAM_VALUE.param_id)
-    default: float
-    kind: Literal["float", "int"]
-    lo: float
-    hi: float
-    unit: str
-    doc: str
-
 
 def _px4_params(hover: float) -> tuple[ParamSpec, ...]:
     return (
@@ -96,64 +86,6 @@ def _px4_params(hover: float) -> tuple[ParamSpec, ...]:
     )
 
 
-def _apm_params(hover: float) -> tuple[ParamSpec, ...]:
-    return (
-        ParamSpec("GUID_OPTIONS", 0, "int", 0, 65535, "bits", "bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust"),
-        ParamSpec("GUID_TIMEOUT", 3.0, "float", 0.1, 5.0, "s", "guided attitude-target timeout"),
-        ParamSpec("DISARM_DELAY", 10.0, "float", 0.0, 127.0, "s", "auto-disarm delay on the ground (0 off)"),
-        ParamSpec("MOT_THST_HOVER", hover, "float", 0.125, 0.6875, "norm", "hover thrust"),
-        ParamSpec("WPNAV_SPEED_UP", 250.0, "float", 10.0, 1000.0, "cm/s", "climb rate at thrust 1"),
-        ParamSpec("WPNAV_SPEED_DN", 150.0, "float", 10.0, 500.0, "cm/s", "descent rate at thrust 0"),
-        ParamSpec("LAND_SPEED", 50.0, "float", 30.0, 200.0, "cm/s", "final descent speed in LAND"),
-        ParamSpec("SIM_FS_LAND_T", 10.0, "float", -1.0, 600.0, "s",
-                  "bundled vehicle only: time after GUID_TIMEOUT before LAND (<0 never)"),
-    )
-
-
-class ParamTable:
-    """The parameters the vehicle honours: ordered, typed, bounded."""
-
-    def __init__(self, specs: tuple[ParamSpec, ...]):
-        self.specs = {s.name: s for s in specs}
-        self.names = tuple(s.name for s in specs)
-        self.values: dict[str, float] = {s.name: (int(s.default) if s.kind == "int" else float(s.default)) for s in specs}
-
-    def __getitem__(self, name: str) -> float:
-        return self.values[name]
-
-    def index(self, name: str) -> int:
-        return self.names.index(name)
-
-    def set(self, name: str, value: float) -> tuple[bool, str]:
-        spec = self.specs.get(name)
-        if spec is None:
-            return False, f"unknown parameter {name!r}"
-        if not math.isfinite(value):
-            return False, f"{name}: not finite"
-        if spec.kind == "int":
-            if value != int(value):
-                return False, f"{name}: must be an integer"
-            value = int(value)
-        if not spec.lo <= value <= spec.hi:
-            return False, f"{name}: {value} outside [{spec.lo}, {spec.hi}]"
-        self.values[name] = value if spec.kind == "int" else float(value)
-        return True, ""
-
-
-def encode_param_value(flavour: Flavour, spec: ParamSpec, value: float) -> float:
-    """PARAM_VALUE.param_value: PX4 sends INT32 bytewise (the float holds the int's bits,
-    MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot casts (PARAM_ENCODE_C_CAST)."""
-    if spec.kind == "int" and flavour == "px4":
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_param_value(flavour: Flavour, spec: ParamSpec, raw: float) -> float:
-    if spec.kind == "int" and flavour == "px4":
-        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
-    return float(raw)
-
-
 # =========================================================================================
 # Values in and out
 # =========================================================================================
@@ -161,7 +93,7 @@ def decode_param_value(flavour: Flavour, spec: ParamSpec, raw: float) -> float:
 @dataclass(frozen=True)
 class Event:
     t_s: float
-    kind: str  # mode, arm, disarm, failsafe, reject, command, param, landed
+    kind: str  # mode, arm, disarm, failsafe, reject, command, param, landed, text (a STATUSTEXT), land_complete
     text: str
     data: dict = field(default_factory=dict)
 
@@ -210,12 +142,24 @@ class StateIn:
 # =========================================================================================
 
 class Autopilot:
-    """State machine plus the PX4-style controllers it flies with (offboard.control.px4)."""
+    """State machine plus the PX4-style controllers it flies with (offboard.control.px4).
+
+    This class is the PX4 flavour; :class:`sim_bridge.ardupilot.ArduCopter` overrides the
+    hooks (the methods whose docstring says "hook") for ArduCopter."""
+
+    BOOT_MODE = "HOLD"  # mode at power-on
+    REBOOT_MODE = "HOLD"  # mode after an in-air restart (sim_bridge.vehicle.Fault "reboot")
+    MODES: tuple[str, ...] = ("OFFBOARD", "HOLD", "LAND", "POSCTL")  # the modes the bundled vehicle flies
+    OFFBOARD_MODES: tuple[str, ...] = ("OFFBOARD",)
+    HOLD_MODES: tuple[str, ...] = ("HOLD", "POSCTL", "LAND")  # entering one captures a position to hold
+    HOVER_PARAM = "MPC_THR_HOVER"
 
     def __init__(self, flavour: Flavour, vehicle: VehicleParams, gravity_m_s2: float, motors: bool,
                  sysid: int = 1, compid: int = 1):
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"unknown autopilot flavour {flavour!r}")
+        if flavour == "ardupilot" and type(self) is Autopilot:
+            raise ValueError("the ArduPilot flavour is sim_bridge.ardupilot.ArduCopter")
         self.flavour: Flavour = flavour
         self.sysid, self.compid = sysid, compid
         self.vehicle = vehicle
@@ -223,7 +167,7 @@ class Autopilot:
         self.curve = ThrustCurve.for_vehicle(vehicle, gravity_m_s2)
         self.thrust_max_n = self.curve.thrust_max_n
         hover = self.curve.to_norm(vehicle.mass_kg * gravity_m_s2)
-        self.params = ParamTable(_px4_params(hover) if flavour == "px4" else _apm_params(hover))
+        self.params = ParamTable(self._param_specs(hover))
         self.mixer = Mixer(vehicle) if motors else None
         self.torque_max = torque_max_nm(allocation_matrix(vehicle), vehicle.rotor_speed_min_rad_s,
                                         vehicle.rotor_speed_max_rad_s)
@@ -231,7 +175,7 @@ class Autopilot:
         self.rate = RatePID(vehicle.inertia_kg_m2, tuple(self.torque_max))
         self.pos = PositionVelocityPID(self.curve.to_newton(hover), self.thrust_max_n, gravity_m_s2)
         self.armed = False
-        self.mode = "HOLD" if flavour == "px4" else "LOITER"
+        self.mode = self.BOOT_MODE
         self.counters = {k: 0 for k in REJECT_KINDS}
         self.accepted = 0
         self.events: list[Event] = []
@@ -242,9 +186,7 @@ class Autopilot:
         self.hold_sp: Optional[np.ndarray] = None  # position hold / takeoff target
         self.hold_yaw = 0.0
         self.failsafe_since: Optional[float] = None  # in a failsafe hold since
-        self.guided_timed_out = False
-        self.guided_takeoff = False  # ArduCopter NAV_TAKEOFF in GUIDED: own position hold
-        self.landed = True
+        self.landed = True  # the plant touches the ground (the flavour may keep its own flag)
         self.took_off = False
         self.ground_since: Optional[float] = 0.0
         self.armed_at = 0.0
@@ -257,6 +199,96 @@ class Autopilot:
         self.target_rate = np.zeros(3)
         self.target_thrust_norm = 0.0
         self.target_mask = 0
+
+    # --- hooks (overridden by sim_bridge.ardupilot.ArduCopter) ---------------------------
+
+    def _param_specs(self, hover: float) -> tuple[ParamSpec, ...]:
+        """Hook: the parameter table."""
+        return _px4_params(hover)
+
+    def _stream_timeout_s(self) -> float:
+        """Hook: how long a setpoint keeps the offboard stream alive."""
+        return self.params["COM_OF_LOSS_T"]
+
+    def _on_fresh(self, t: float) -> None:
+        """Hook: a valid setpoint arrived."""
+
+    def _on_mode_change(self, t: float, old: str, new: str, st: Optional[StateIn]) -> None:
+        """Hook: the mode changed (after the generic resets)."""
+
+    def _arm_refusal(self, t: float, force: bool, st: StateIn) -> Optional[tuple[int, str]]:
+        """Hook: (MAV_RESULT, why) if arming is refused in this state, else None."""
+        if self.mode == "LAND" and not force:
+            return DENIED, "arming denied: in LAND"
+        if self.mode == "OFFBOARD" and not self.setpoint_fresh(t) and not force:
+            return DENIED, "arming denied: no offboard setpoint"
+        return None
+
+    def _disarm_refusal(self, force: bool) -> Optional[tuple[int, str]]:
+        """Hook: (MAV_RESULT, why) if a commanded disarm is refused, else None."""
+        if not self.landed and not force:
+            return DENIED, "disarming denied: not landed (use force 21196)"
+        return None
+
+    def _on_armed(self, t: float, st: StateIn) -> None:
+        """Hook: just armed."""
+
+    def _on_disarmed(self, t: float) -> None:
+        """Hook: just disarmed."""
+
+    def _on_reboot(self, t: float, st: StateIn) -> None:
+        """Hook: an in-air restart."""
+
+    def _mode_refusal(self, t: float, mode: str) -> Optional[tuple[int, str]]:
+        """Hook: (MAV_RESULT, why) if switching to ``mode`` is refused now, else None."""
+        if mode == "OFFBOARD" and not self.setpoint_fresh(t):
+            age = t - self.last_sp_t
+            return TEMPORARILY_REJECTED, f"OFFBOARD rejected: no setpoint within COM_OF_LOSS_T (last {age:.2f} s ago)"
+        return None
+
+    def _disarmed_tick(self, st: StateIn, dt: float) -> None:
+        """Hook: a control tick while disarmed."""
+
+    def _auto_disarm(self, st: StateIn) -> bool:
+        """Hook: disarm on the ground when due (True when it did). PX4: COM_DISARM_LAND after a
+        landing, COM_DISARM_PRFLT when it never took off; a LAND ends in HOLD."""
+        t = st.t_s
+        if not (self.landed and self.ground_since is not None):
+            return False
+        on_ground_for = t - max(self.ground_since, self.armed_at)
+        limit = self.params["COM_DISARM_LAND"] if self.took_off else self.params["COM_DISARM_PRFLT"]
+        if limit >= 0.0 and on_ground_for >= limit and self.mode != "TAKEOFF":
+            self._disarm(t, f"auto-disarm: on the ground for {on_ground_for:.1f} s")
+            if self.mode == "LAND":
+                self._set_mode(t, "HOLD", "landed and disarmed", st)
+            return True
+        return False
+
+    def _flavour_failsafes(self, st: StateIn) -> None:
+        """Hook: the flavour's stream-loss failsafe. PX4: OFFBOARD -> HOLD after COM_OF_LOSS_T."""
+        t = st.t_s
+        if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
+            age = t - self.last_sp_t
+            self._set_mode(t, "HOLD", f"failsafe: offboard setpoint lost for {age:.2f} s > COM_OF_LOSS_T", st)
+            self.failsafe_since = t
+            self._event(t, "failsafe", "failsafe: offboard lost > COM_OF_LOSS_T: HOLD", action="HOLD", age_s=age)
+
+    def _land_speed_m_s(self) -> float:
+        """Hook: the final descent speed of LAND."""
+        return self.params["MPC_LAND_SPEED"]
+
+    def _fly(self, st: StateIn, dt: float) -> Actuation:
+        """Hook: the active control law of an armed vehicle (after the failsafes)."""
+        t = st.t_s
+        if self.landed:  # PX4 keeps the rate integrators at zero on the ground
+            self.rate.reset()
+        if self.offboard_mode_active and self.actuator_sp is not None and self.setpoint_fresh(t):
+            sp = self.actuator_sp
+            torque = sp.torque_norm * self.torque_max
+            return self._output(self.curve.to_newton(sp.thrust_norm), torque)
+        if self.offboard_mode_active and self.attitude_sp is not None and self.setpoint_fresh(t):
+            return self._fly_attitude_sp(st, dt)
+        return self._fly_position_mode(st, dt)
 
     # --- helpers ------------------------------------------------------------------------
 
@@ -273,7 +305,7 @@ class Autopilot:
 
     @property
     def offboard_mode_active(self) -> bool:
-        return self.mode == "OFFBOARD" if self.flavour == "px4" else self.mode in ("GUIDED", "GUIDED_NOGPS")
+        return self.mode in self.OFFBOARD_MODES
 
     def landed_state(self) -> int:
         if self.landed:
@@ -289,11 +321,10 @@ class Autopilot:
             return
         old, self.mode = self.mode, mode
         self.failsafe_since = None
-        self.guided_timed_out = False
-        self.guided_takeoff = False
-        if mode in ("HOLD", "LOITER", "POSCTL", "LAND") and st is not None:
+        if mode in self.HOLD_MODES and st is not None:
             self._capture_hold(st)
         self.pos.reset()
+        self._on_mode_change(t, old, mode, st)
         self._event(t, "mode", f"mode {old} -> {mode}: {reason}", old=old, new=mode, reason=reason)
 
     def _capture_hold(self, st: StateIn) -> None:
@@ -320,8 +351,6 @@ class Autopilot:
         use_thr = not type_mask & IGNORE_THROTTLE
         if not use_att and not any(use_rate):
             return self._reject(t, "unsupported_mask", f"type_mask {type_mask} ignores attitude and all rates")
-        if self.flavour == "ardupilot" and not use_att and not all(use_rate):
-            return self._reject(t, "partial_rates", f"type_mask {type_mask}: ArduPilot needs all three body rates or none")
         q = np.asarray(q_wxyz, dtype=float)
         w = np.asarray(rates_frd_rad_s, dtype=float)
         used = [thrust] if use_thr else []
@@ -333,7 +362,7 @@ class Autopilot:
         if use_att and abs(float(np.linalg.norm(q)) - 1.0) > UNIT_Q_TOL:
             return self._reject(t, "non_unit_q", f"|q| = {float(np.linalg.norm(q)):.6f}")
         if use_thr and not 0.0 <= thrust <= 1.0:
-            # PX4 and ArduPilot clip; the bundled vehicle counts it and rejects, so tests see it
+            # PX4 clips; the bundled vehicle counts it and rejects, so tests see it
             return self._reject(t, "out_of_range", f"thrust {thrust} outside 0..1")
         rates = np.array([w[i] if use_rate[i] else 0.0 for i in range(3)])
         self.attitude_sp = AttitudeSetpoint(t, q / np.linalg.norm(q) if use_att else None, rates, use_rate,
@@ -362,18 +391,10 @@ class Autopilot:
     def _fresh_stream(self, t: float) -> None:
         self.last_sp_t = t
         self.accepted += 1
-        if self.flavour == "ardupilot" and self.offboard_mode_active:
-            # ArduCopter resumes following targets as soon as they come back
-            if self.guided_timed_out:
-                self._event(t, "failsafe", "guided: attitude targets resumed", action="RESUME")
-            self.guided_timed_out = False
-            self.guided_takeoff = False
-            self.failsafe_since = None
+        self._on_fresh(t)
 
     def setpoint_fresh(self, t: float) -> bool:
-        if self.flavour == "px4":
-            return t - self.last_sp_t <= self.params["COM_OF_LOSS_T"]
-        return t - self.last_sp_t <= self.params["GUID_TIMEOUT"]
+        return t - self.last_sp_t <= self._stream_timeout_s()
 
     # --- commands -----------------------------------------------------------------------
 
@@ -384,10 +405,9 @@ class Autopilot:
             finite = all(math.isfinite(v) for v in (*st.pos_ned_m, *st.vel_ned_m_s, *st.q_wxyz))
             if not finite:
                 return DENIED, "arming denied: state estimate not valid"
-            if self.mode == "LAND" and not force:
-                return DENIED, "arming denied: in LAND"
-            if self.flavour == "px4" and self.mode == "OFFBOARD" and not self.setpoint_fresh(t) and not force:
-                return DENIED, "arming denied: no offboard setpoint"
+            refusal = self._arm_refusal(t, force, st)
+            if refusal is not None:
+                return refusal
             self.armed = True
             self.armed_at = t
             self.took_off = not st.on_ground
@@ -395,12 +415,14 @@ class Autopilot:
             self.rate.reset()
             self.pos.reset()
             self._capture_hold(st)
+            self._on_armed(t, st)
             self._event(t, "arm", "armed" + (" (forced)" if force else ""), force=force)
             return ACCEPTED, "armed"
         if not self.armed:
             return ACCEPTED, "already disarmed"
-        if not self.landed and not force:
-            return DENIED, "disarming denied: not landed (use force 21196)"
+        refusal = self._disarm_refusal(force)
+        if refusal is not None:
+            return refusal
         self._disarm(t, "commanded" + (" (forced)" if force else ""))
         return ACCEPTED, "disarmed"
 
@@ -408,38 +430,36 @@ class Autopilot:
         self.armed = False
         self.rate.reset()
         self.pos.reset()
+        self._on_disarmed(t)
         self._event(t, "disarm", f"disarmed: {reason}", reason=reason)
 
     def reboot(self, t: float, st: StateIn) -> None:
-        """An in-air restart (``sim-vehicle --fault reboot@T``): setpoints forgotten, the
-        boot mode (HOLD / LOITER) holding the current position, failsafe timers cleared.
+        """An in-air restart (``sim-vehicle --fault reboot@T``): setpoints forgotten,
+        ``REBOOT_MODE`` (HOLD / LOITER) holding the current position, failsafe timers cleared.
         The vehicle stays armed (see ``sim_bridge.vehicle.Fault``)."""
         self.attitude_sp = None
         self.actuator_sp = None
         self.last_sp_t = -math.inf
         self.failsafe_since = None
-        self.guided_timed_out = False
-        self.guided_takeoff = False
         self.rate.reset()
         self.pos.reset()
         old = self.mode
-        self.mode = "HOLD" if self.flavour == "px4" else "LOITER"
+        self.mode = self.REBOOT_MODE
         self._capture_hold(st)
+        self._on_reboot(t, st)
         self._event(t, "reboot", "rebooted in the air", old=old)
         if old != self.mode:
             self._event(t, "mode", f"mode {old} -> {self.mode}: reboot", old=old, new=self.mode, reason="reboot")
 
     def cmd_set_mode(self, t: float, mode: Optional[str], st: StateIn) -> tuple[int, str]:
         """A DO_SET_MODE / SET_MODE request for a canonical mode name (None: not decodable)."""
-        allowed = {"px4": ("OFFBOARD", "HOLD", "LAND", "POSCTL"),
-                   "ardupilot": ("GUIDED", "GUIDED_NOGPS", "LOITER", "LAND")}[self.flavour]
-        if mode is None or mode not in allowed:
-            return DENIED, f"mode {mode} not supported by the bundled vehicle (have {', '.join(allowed)})"
+        if mode is None or mode not in self.MODES:
+            return DENIED, f"mode {mode} not supported by the bundled vehicle (have {', '.join(self.MODES)})"
         if mode == self.mode:
             return ACCEPTED, f"already in {mode}"
-        if self.flavour == "px4" and mode == "OFFBOARD" and not self.setpoint_fresh(t):
-            age = t - self.last_sp_t
-            return TEMPORARILY_REJECTED, f"OFFBOARD rejected: no setpoint within COM_OF_LOSS_T (last {age:.2f} s ago)"
+        refusal = self._mode_refusal(t, mode)
+        if refusal is not None:
+            return refusal
         self._set_mode(t, mode, "commanded", st)
         return ACCEPTED, mode
 
@@ -447,15 +467,10 @@ class Autopilot:
         if not self.armed:
             return DENIED, "takeoff denied: disarmed"
         if not math.isfinite(alt_above_home_m):
-            alt_above_home_m = self.params["MIS_TAKEOFF_ALT"] if self.flavour == "px4" else 2.5
+            alt_above_home_m = self.params["MIS_TAKEOFF_ALT"]
         self._capture_hold(st)
+        self._set_mode(t, "TAKEOFF", "commanded takeoff")
         self.hold_sp[2] = -abs(alt_above_home_m)
-        if self.flavour == "px4":
-            self._set_mode(t, "TAKEOFF", "commanded takeoff")
-        elif not self.offboard_mode_active:
-            return DENIED, "takeoff denied: ArduCopter takes off in GUIDED"
-        self.hold_sp[2] = -abs(alt_above_home_m)
-        self.guided_takeoff = self.flavour == "ardupilot"
         self._event(t, "command", f"takeoff to {alt_above_home_m:.2f} m", alt=alt_above_home_m)
         return ACCEPTED, "takeoff"
 
@@ -467,7 +482,7 @@ class Autopilot:
         ok, why = self.params.set(name, value)
         if ok:
             self._event(t, "param", f"{name} = {self.params[name]}", name=name, value=self.params[name])
-            if name in ("MPC_THR_HOVER", "MOT_THST_HOVER"):
+            if name == self.HOVER_PARAM:
                 self.pos.set_hover_thrust(self.curve.to_newton(self.params[name]))
         return ok, why
 
@@ -475,7 +490,6 @@ class Autopilot:
 
     def update(self, st: StateIn, dt: float) -> Actuation:
         """One control step at simulated time ``st.t_s``: failsafes, then the active law."""
-        t = st.t_s
         self._update_landed(st)
         w = np.asarray(st.rate_frd_rad_s, dtype=float)
         if self._rate_prev is not None and dt > 0.0:  # angular acceleration, 30 Hz low-pass (PX4 IMU_DGYRO_CUTOFF)
@@ -484,29 +498,13 @@ class Autopilot:
         self._rate_prev = w.copy()
         if not self.armed:
             self.target_thrust_norm = 0.0
+            self._disarmed_tick(st, dt)
             return self._idle()
         self._failsafes(st)
         if not self.armed:
+            self._disarmed_tick(st, dt)
             return self._idle()
-        if self.landed:  # PX4 and ArduCopter keep the rate integrators at zero on the ground
-            self.rate.reset()
-        if self.offboard_mode_active and self.actuator_sp is not None and self.setpoint_fresh(t):
-            sp = self.actuator_sp
-            torque = sp.torque_norm * self.torque_max
-            return self._output(self.curve.to_newton(sp.thrust_norm), torque)
-        if self.offboard_mode_active and self.attitude_sp is not None and not self.guided_timed_out \
-                and self.setpoint_fresh(t):
-            return self._fly_attitude_sp(st, dt)
-        if self.flavour == "ardupilot" and self.offboard_mode_active and self.guided_takeoff:
-            return self._fly_position_mode(st, dt, takeoff=True)
-        if self.flavour == "ardupilot" and self.offboard_mode_active:
-            # GUIDED without a fresh target (or never one): level, zero climb rate (ArduCopter).
-            q_level = q_from_euler_rpy(0.0, 0.0, yaw_of_q(st.q_wxyz))
-            if self.landed:
-                return self._idle_armed()
-            F = self._climb_thrust(st, 0.0, dt)
-            return self._attitude_thrust(st, q_level, 0.0, F, dt, 4)
-        return self._fly_position_mode(st, dt)
+        return self._fly(st, dt)
 
     def _update_landed(self, st: StateIn) -> None:
         t = st.t_s
@@ -523,33 +521,11 @@ class Autopilot:
 
     def _failsafes(self, st: StateIn) -> None:
         t = st.t_s
-        p = self.params
-        # Auto-disarm on the ground.
-        if self.landed and self.ground_since is not None:
-            on_ground_for = t - max(self.ground_since, self.armed_at)
-            if self.flavour == "px4":
-                limit = p["COM_DISARM_LAND"] if self.took_off else p["COM_DISARM_PRFLT"]
-            else:
-                limit = p["DISARM_DELAY"] if p["DISARM_DELAY"] > 0.0 else -1.0
-            if limit >= 0.0 and on_ground_for >= limit and not (self.mode == "TAKEOFF"):
-                self._disarm(t, f"auto-disarm: on the ground for {on_ground_for:.1f} s")
-                if self.mode == "LAND":
-                    self._set_mode(t, "HOLD" if self.flavour == "px4" else "LOITER", "landed and disarmed", st)
-                return
-        if self.flavour == "px4":
-            if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
-                age = t - self.last_sp_t
-                self._set_mode(t, "HOLD", f"failsafe: offboard setpoint lost for {age:.2f} s > COM_OF_LOSS_T", st)
-                self.failsafe_since = t
-                self._event(t, "failsafe", "failsafe: offboard lost > COM_OF_LOSS_T: HOLD", action="HOLD", age_s=age)
-        elif self.offboard_mode_active and not self.guided_timed_out and not self.setpoint_fresh(t) \
-                and self.last_sp_t > -math.inf:
-            self.guided_timed_out = True
-            self.failsafe_since = t
-            self._event(t, "failsafe", "failsafe: no target > GUID_TIMEOUT: level, 0 climb", action="LEVEL",
-                        age_s=t - self.last_sp_t)
+        if self._auto_disarm(st):
+            return
+        self._flavour_failsafes(st)
         if self.failsafe_since is not None:
-            land_t = p["SIM_FS_LAND_T"]
+            land_t = self.params["SIM_FS_LAND_T"]
             if land_t >= 0.0 and t - self.failsafe_since >= land_t and self.mode != "LAND":
                 self._set_mode(t, "LAND", f"failsafe: held {land_t:.1f} s after the loss (SIM_FS_LAND_T)", st)
                 self._event(t, "failsafe", "failsafe: held SIM_FS_LAND_T: LAND", action="LAND")
@@ -589,25 +565,15 @@ class Autopilot:
     def _climb_thrust(self, st: StateIn, climb_m_s: float, dt: float) -> float:
         return self.pos.climb_rate_thrust(st.vel_ned_m_s[2], -climb_m_s, st.q_wxyz, dt)
 
-    def _sp_thrust_n(self, st: StateIn, sp: AttitudeSetpoint, dt: float) -> float:
-        if sp.thrust_norm is not None:
-            self.last_thrust_norm = sp.thrust_norm
-        thr = self.last_thrust_norm
-        if self.flavour == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST:
-            p = self.params
-            climb = (thr - 0.5) * 2.0 * (p["WPNAV_SPEED_UP"] if thr >= 0.5 else p["WPNAV_SPEED_DN"]) / 100.0
-            if self.landed and climb <= 0.0:
-                return 0.0
-            return self._climb_thrust(st, climb, dt)
-        return self.curve.to_newton(thr)
-
     def _fly_attitude_sp(self, st: StateIn, dt: float) -> Actuation:
         sp = self.attitude_sp
-        F = self._sp_thrust_n(st, sp, dt)
+        if sp.thrust_norm is not None:
+            self.last_thrust_norm = sp.thrust_norm
+        F = self.curve.to_newton(self.last_thrust_norm)
         if sp.q_wxyz is None:  # rates + thrust (type_mask 128)
             self.target_mask = sp.type_mask
             return self._rates_thrust(st, sp.rate_frd_rad_s, F, dt)
-        # attitude + thrust; a used yaw rate is a feed-forward about world z (PX4 / ArduCopter)
+        # attitude + thrust; a used yaw rate is a feed-forward about world z (PX4)
         yaw_ff = float(sp.rate_frd_rad_s[2]) if sp.use_rate[2] else 0.0
         return self._attitude_thrust(st, sp.q_wxyz, yaw_ff, F, dt, sp.type_mask)
 
@@ -621,8 +587,7 @@ class Autopilot:
         vel_ff = np.zeros(3)
         if self.mode == "LAND":
             sp[2] = math.nan
-            speed = self.params["MPC_LAND_SPEED"] if self.flavour == "px4" else self.params["LAND_SPEED"] / 100.0
-            vel_ff[2] = speed
+            vel_ff[2] = self._land_speed_m_s()
         if takeoff and abs(st.pos_ned_m[2] - sp[2]) < 0.2:
             if self.mode == "TAKEOFF":
                 self._set_mode(st.t_s, "HOLD", "takeoff altitude reached", st)

@@ -26,8 +26,9 @@ class Fault:
     """A fault injected at simulated time ``t_s`` (``sim-vehicle --fault``).
 
     - ``reboot``: the autopilot restarts in the air: its boot clock (the timestamps it
-      sends) starts again from 0, the mode resets to HOLD/LOITER with the position held
-      where it is, setpoints are forgotten. It stays armed (an in-air restart; a real one
+      sends) starts again from 0, the mode resets to HOLD (PX4) / LOITER (ArduPilot, whose
+      real boot mode STABILIZE would drop it) with the position held where it is, setpoints
+      are forgotten. It stays armed (an in-air restart; a real one
       would drop the vehicle, which shows nothing about the controller).
     - ``motor``: rotor ``rotor`` (0..3, PX4 order) can reach only ``scale`` times its maximum
       speed from then on (thrust scales with speed squared).
@@ -41,10 +42,19 @@ class Fault:
 
 class SimVehicle:
     def __init__(self, cfg: Config, flavour: Flavour = "px4", sysid: int = 1, compid: int = 1,
-                 control_rate_hz: float = 250.0):
+                 control_rate_hz: float = 250.0, firmware: Optional[str] = None):
+        """``firmware``: the ArduCopter version the ArduPilot flavour emulates
+        (``sim_bridge.ardupilot.Firmware.parse``, default 4.7.0-dev); PX4 takes none."""
         self.cfg = cfg
         self.plant = make_plant(cfg)
-        self.ap = Autopilot(flavour, cfg.vehicle, cfg.gravity_m_s2, cfg.sim.motors, sysid, compid)
+        if flavour == "ardupilot":
+            from sim_bridge.ardupilot import ArduCopter, Firmware
+            self.ap: Autopilot = ArduCopter(cfg.vehicle, cfg.gravity_m_s2, cfg.sim.motors, sysid, compid,
+                                            Firmware.parse(firmware))
+        elif firmware is not None:
+            raise ValueError("a firmware version is an ArduPilot-flavour option")
+        else:
+            self.ap = Autopilot(flavour, cfg.vehicle, cfg.gravity_m_s2, cfg.sim.motors, sysid, compid)
         self.dt = 1.0 / cfg.sim.physics_rate_hz
         self.div = max(1, int(round(cfg.sim.physics_rate_hz / control_rate_hz)))
         self.k = 0

@@ -74,8 +74,13 @@ def test_rejections_are_counted_and_never_become_the_setpoint():
 
 def test_ardupilot_partial_rates_rejected_px4_accepts():
     apx = _vehicle("px4").ap
-    ard = _vehicle("ardupilot").ap
+    v = _vehicle("ardupilot")
+    ard = v.ap
     assert apx.on_attitude_target(0.0, 1, 1, 128 | 4, LEVEL, (0.1, 0.0, 0.0), 0.5)
+    # ArduCopter boots in STABILIZE and takes SET_ATTITUDE_TARGET in GUIDED only
+    assert not ard.on_attitude_target(0.0, 1, 1, 128, LEVEL, (0.1, 0.0, 0.0), 0.5)
+    assert ard.counters["not_guided"] == 1
+    ard.cmd_set_mode(0.0, "GUIDED", v.state_in())
     assert not ard.on_attitude_target(0.0, 1, 1, 128 | 4, LEVEL, (0.1, 0.0, 0.0), 0.5)
     assert ard.counters["partial_rates"] == 1
     assert ard.on_attitude_target(0.0, 1, 1, 128, LEVEL, (0.1, 0.0, 0.0), 0.5)
