@@ -1,8 +1,15 @@
 """``sim-vehicle`` / ``python -m sim_bridge``: the bundled vehicle on a MAVLink UDP link.
 
     sim-vehicle [--config FILE] [--set KEY=VALUE ...] [--url URL] [--autopilot px4|ardupilot]
-                [--sysid N] [--compid N] [--speed K] [--log-dir DIR] [--duration S]
-                [--home LAT,LON,ALT] [--key-file PATH [--require-signing]] [--fault SPEC ...]
+                [--firmware VERSION] [--sysid N] [--compid N] [--speed K] [--log-dir DIR]
+                [--duration S] [--home LAT,LON,ALT] [--key-file PATH [--require-signing]]
+                [--fault SPEC ...]
+
+``--firmware`` (ArduPilot only) picks the ArduCopter version emulated: default 4.7.0-dev
+(the SITL in ../shared/sitl); ``4.0.7`` (any 4.0.x) has no GUID_OPTIONS parameter (the
+thrust of SET_ATTITUDE_TARGET is always a climb rate), answers COMMAND_ACK to 0/0, refuses
+SET_MESSAGE_INTERVAL for ATTITUDE_QUATERNION (FAILED) and reports 4.0.7 in AUTOPILOT_VERSION
+(``sim_bridge.ardupilot.Firmware``).
 
 Once the socket is open it prints one line on stdout::
 
@@ -74,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config key")
     p.add_argument("--url", default=DEFAULT_URL, help=f"link (default {DEFAULT_URL}); udpout:// or udpin://")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--firmware", default=None, metavar="VERSION",
+                   help="ArduPilot only: the ArduCopter version to emulate, 4.7.0-dev (default) or 4.0.7 "
+                        "(no GUID_OPTIONS, thrust always a climb rate, COMMAND_ACK to 0/0, no ATTITUDE_QUATERNION)")
     p.add_argument("--sysid", type=int, default=1)
     p.add_argument("--compid", type=int, default=1)
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
@@ -136,6 +146,14 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
             raise _UsageError(f"--duration {args.duration}: must be > 0")
         home = _parse_home(args.home) if args.home else None
+        if args.firmware is not None:
+            if args.autopilot != "ardupilot":
+                raise _UsageError("--firmware is an ArduPilot option (--autopilot ardupilot)")
+            from sim_bridge.ardupilot_fw import Firmware
+            try:
+                Firmware.parse(args.firmware)
+            except ValueError as exc:
+                raise _UsageError(f"--firmware: {exc}") from None
         faults = _parse_faults(args.fault)
         key = None
         if args.require_signing and not args.key_file:
@@ -156,7 +174,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     from sim_bridge.mavlink_face import FaceError, Home, MavlinkFace, TlogWriter
     from sim_bridge.vehicle import SimVehicle
 
-    vehicle = SimVehicle(cfg, args.autopilot, args.sysid, args.compid)
+    vehicle = SimVehicle(cfg, args.autopilot, args.sysid, args.compid, firmware=args.firmware)
     vehicle.faults = faults
     jsonl = tlog_f = None
     epoch = time.time()
@@ -209,7 +227,8 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     ready = {"url": args.url, "local": f"{face.local_addr[0]}:{face.local_addr[1]}", "sysid": args.sysid,
-             "compid": args.compid, "autopilot": args.autopilot, "speed": args.speed,
+             "compid": args.compid, "autopilot": args.autopilot,
+             "firmware": str(getattr(vehicle.ap, "firmware", "")) or None, "speed": args.speed,
              "physics_rate_hz": cfg.sim.physics_rate_hz,
              "scheduling": f"SCHED_FIFO {args.realtime}" if args.realtime else "SCHED_OTHER",
              "signing": None if key is None else {"key": key.fingerprint, "required": args.require_signing}}

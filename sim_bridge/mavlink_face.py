@@ -13,11 +13,23 @@ telemetry at PX4's onboard-link default rates, each changeable by
 0 default). All timestamps (``time_boot_ms``, ``time_usec``) are the vehicle's own boot
 clock, i.e. the simulated time: with ``--speed K`` they advance K times faster than the wall.
 
+ArduPilot flavour (``sim_bridge.ardupilot``, which cites the sources): REQUEST_DATA_STREAM
+(#66) sets the rate of every message of the stream group asked for (``MAV_DATA_STREAM_ALL``:
+every group), overriding earlier SET_MESSAGE_INTERVAL values of those messages, as
+``GCS_MAVLINK::handle_request_data_stream``; messages in no group (ATTITUDE_QUATERNION,
+ATTITUDE_TARGET, HIGHRES_IMU, ODOMETRY, EXTENDED_SYS_STATE) keep their rate. PX4 has no such
+handler and ignores it. The reason of a refused arming goes out as STATUSTEXT right after the
+COMMAND_ACK (the real SITL's order: the ACK is sent at once, the text is queued). A PARAM_SET or PARAM_REQUEST_READ of an unknown name gets no answer at all
+(``GCS_Param.cpp``). With ``--firmware 4.0.x``: COMMAND_ACKs addressed to 0/0, no
+ATTITUDE_QUATERNION, ATTITUDE_TARGET, HIGHRES_IMU or ODOMETRY (SET_MESSAGE_INTERVAL for them is
+FAILED with ``"No ap_message for mavlink id (N)"``), AUTOPILOT_VERSION 4.0.x official.
+
 Bundled-vehicle extras (not in PX4 or ArduPilot): rejection counters as NAMED_VALUE_INT
 (``REJ_NAN``, ``REJ_QNORM``, ``REJ_TARGET``, ``REJ_MASK``, ``REJ_RATES``, ``REJ_GROUP``,
-``REJ_RANGE``, ``SP_OK``; with a signing key also ``REJ_NOSIG``, ``REJ_BADSIG``, the latter
-counting wrong-key, replayed and stale frames) at 1 Hz and soon after a change, and a
-STATUSTEXT per transition.
+``REJ_RANGE``, ``REJ_MODE`` (ArduPilot: not in GUIDED), ``REJ_THR`` (ArduPilot: throttle
+ignored), ``IGN_ACT`` (ArduPilot: SET_ACTUATOR_CONTROL_TARGET ignored), ``SP_OK``; with a
+signing key also ``REJ_NOSIG``, ``REJ_BADSIG``, the latter counting wrong-key, replayed and
+stale frames) at 1 Hz and soon after a change, and a STATUSTEXT per transition.
 
 MAVLink 2 signing (``signing_key``): every frame sent is signed; with ``require_signing``
 a received frame is handled only if its signature is good and its timestamp is newer than
@@ -48,8 +60,8 @@ except ImportError:  # pragma: no cover - older pymavlink
 
 from offboard import modes
 from offboard.geometry import q_rotate, q_conj, q_to_euler_rpy
-from sim_bridge.autopilot import (ACCEPTED, DENIED, FAILED, UNSUPPORTED, ARM_FORCE_MAGIC, Event, ParamSpec,
-                                  StateIn, decode_param_value, encode_param_value)
+from sim_bridge.autopilot import (ACCEPTED, DENIED, FAILED, SEVERITY_INFO, UNSUPPORTED, ARM_FORCE_MAGIC, Event,
+                                  ParamSpec, StateIn, decode_param_value, encode_param_value)
 from sim_bridge.vehicle import SimVehicle
 
 EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial, for the flat-earth GLOBAL_POSITION_INT
@@ -84,11 +96,12 @@ STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
 
 COUNTER_NAMES = {"nonfinite": "REJ_NAN", "non_unit_q": "REJ_QNORM", "wrong_target": "REJ_TARGET",
                  "unsupported_mask": "REJ_MASK", "partial_rates": "REJ_RATES", "bad_group": "REJ_GROUP",
-                 "out_of_range": "REJ_RANGE"}
+                 "out_of_range": "REJ_RANGE", "not_guided": "REJ_MODE", "throttle_ignored": "REJ_THR",
+                 "ignored_actuator": "IGN_ACT"}
 
-# Version numbers reported in AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type,
-# FIRMWARE_VERSION_TYPE_OFFICIAL = 255.
-_SW_VERSION = {"px4": (1 << 24) | (15 << 16) | (0 << 8) | 255, "ardupilot": (4 << 24) | (5 << 16) | (0 << 8) | 255}
+# PX4's version reported in AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type,
+# FIRMWARE_VERSION_TYPE_OFFICIAL = 255 (ArduPilot's comes from sim_bridge.ardupilot.Firmware).
+_PX4_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
 
 
 class _Sink:
@@ -174,7 +187,11 @@ class MavlinkFace:
             enable_signing(self.mav, self.rx, signing_key, 0,
                            signing_timestamp(wall_clock()) if wall_clock is not None else 0,
                            accept_unsigned=not require_signing)
-        self.intervals: dict[int, Optional[float]] = {STREAM_IDS[n]: 1.0 / r for n, r in DEFAULT_RATES_HZ.items()}
+        firmware = getattr(self.ap, "firmware", None)  # ArduPilot flavour only
+        self.legacy = firmware is not None and firmware.legacy
+        self.no_ap_message = firmware.no_ap_message if firmware is not None else frozenset()
+        self.intervals: dict[int, Optional[float]] = {STREAM_IDS[n]: 1.0 / r for n, r in DEFAULT_RATES_HZ.items()
+                                                      if STREAM_IDS[n] not in self.no_ap_message}
         self.next_due: dict[int, float] = {mid: 0.0 for mid in self.intervals}
         self.next_heartbeat = 0.0
         self.next_counters = 0.0
@@ -262,6 +279,9 @@ class MavlinkFace:
         return self.v.state_in()
 
     def _ack(self, t: float, msg, command: int, result: int) -> None:
+        if self.legacy:  # ArduCopter 4.0.x fills only command and result: target 0/0
+            self._send(t, self.mav.command_ack_encode(command, result, 0, 0, 0, 0))
+            return
         self._send(t, self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _for_us(self, target_system: int, target_component: int) -> bool:
@@ -271,9 +291,12 @@ class MavlinkFace:
         self._send(t, self.mav.statustext_encode(severity, text[:50].encode()))
 
     def events(self, t: float, events: list[Event]) -> None:
-        """Announce autopilot events: STATUSTEXT for transitions, counters for rejections."""
+        """Announce autopilot events: STATUSTEXT for transitions and the autopilot's own texts
+        (kind ``text``), counters for rejections; a HEARTBEAT when arming or mode changed."""
         for e in events:
-            if e.kind in ("mode", "arm", "disarm", "failsafe", "landed", "reboot", "fault"):
+            if e.kind == "text":
+                self.statustext(t, e.text, e.data.get("severity", SEVERITY_INFO))
+            elif e.kind in ("mode", "arm", "disarm", "failsafe", "landed", "reboot", "fault"):
                 sev = mavlink.MAV_SEVERITY_WARNING if e.kind == "failsafe" else mavlink.MAV_SEVERITY_INFO
                 # STATUSTEXT carries 50 characters: the short form; the log has the reason
                 self.statustext(t, f"mode {e.data['new']}" if e.kind == "mode" else e.text, sev)
@@ -303,6 +326,23 @@ class MavlinkFace:
 
     def _on_SET_ACTUATOR_CONTROL_TARGET(self, t: float, m) -> None:
         self.ap.on_actuator_target(t, m.target_system, m.target_component, m.group_mlx, list(m.controls))
+
+    def _on_REQUEST_DATA_STREAM(self, t: float, m) -> None:
+        """ArduPilot: a stream group's rate for each of its messages (sim_bridge.ardupilot)."""
+        if self.flavour != "ardupilot" or not self._for_us(m.target_system, m.target_component):
+            return
+        from sim_bridge.ardupilot_fw import request_data_stream
+        change = request_data_stream(m.req_stream_id, m.req_message_rate, m.start_stop)
+        if change is None:
+            return
+        for name, interval in change.items():
+            mid = STREAM_IDS[name]
+            if mid in self.intervals:
+                self.intervals[mid] = interval
+                self.next_due[mid] = t
+        self.ap._event(t, "command", f"REQUEST_DATA_STREAM {m.req_stream_id} at {m.req_message_rate} Hz "
+                       f"(start_stop {m.start_stop}): {', '.join(change) or 'nothing here'}",
+                       stream=m.req_stream_id, rate_hz=m.req_message_rate, start_stop=m.start_stop)
 
     def _on_TIMESYNC(self, t: float, m) -> None:
         if m.tc1 == 0:  # a request: answer with our clock in tc1 and their ts1 echoed
@@ -378,6 +418,8 @@ class MavlinkFace:
         else:
             result, why = UNSUPPORTED, f"command {cmd} not supported"
         self._ack(t, m, cmd, result)
+        # the autopilot's texts (ArduCopter's "Arm: LAND mode not armable") right after the ACK,
+        # as the real SITL sends them (queued STATUSTEXT, immediate COMMAND_ACK)
         self.events(t, self.v.drain_events())
         if result != ACCEPTED and why:
             ap._event(t, "command", f"command {cmd} result {result}: {why}", command=cmd, result=result)
@@ -387,6 +429,9 @@ class MavlinkFace:
     def _set_interval(self, t: float, mid: int, interval_us: float) -> tuple[int, str]:
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return DENIED, "HEARTBEAT stays at 1 Hz"
+        if mid in self.no_ap_message:  # ArduCopter 4.0.x: set_mavlink_message_id_interval finds no ap_message
+            self.ap._event(t, "text", f"No ap_message for mavlink id ({mid})", severity=SEVERITY_INFO)
+            return FAILED, f"message {mid}: no ap_message in this firmware"
         if mid not in self.intervals:
             return DENIED, f"message {mid} is not streamed"
         if interval_us < 0:
@@ -431,8 +476,9 @@ class MavlinkFace:
             return
         name = self._param_name(m)
         spec = self.ap.params.specs.get(name)
-        if spec is None:
-            self.statustext(t, f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING)
+        if spec is None:  # ArduPilot says nothing (GCS_Param.cpp handle_param_set)
+            if self.flavour == "px4":
+                self.statustext(t, f"unknown parameter {name}", mavlink.MAV_SEVERITY_WARNING)
             return
         ok, why = self.ap.param_set(t, name, decode_param_value(self.flavour, spec, m.param_value))
         if not ok:
@@ -479,7 +525,7 @@ class MavlinkFace:
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.flavour == "px4"
                    else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
-        sw = _SW_VERSION[self.flavour]
+        sw = _PX4_SW_VERSION if self.flavour == "px4" else self.ap.firmware.sw_version
         uid = 0x5349_4D00_0000_0000 | (self.ap.sysid << 8) | self.ap.compid  # "SIM" + ids
         return self.mav.autopilot_version_encode(caps, sw, sw, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
 
