@@ -51,6 +51,11 @@ from ArduPilot master, ``ArduPilot/ardupilot``; the real SITL in ``../shared/sit
   SPOOLING_UP; the collective is limited to ``throttle_thrust_max`` while spooling. Armed in
   the air (a bundled-vehicle convenience) the motors count as spooled up and ``auto_armed``
   is set (``Copter::update_auto_armed`` sets it only once the pilot throttle is up).
+- The mixer raises the collective for attitude authority only up to ``throttle_avg_max`` =
+  ``max(thr, thr (1 - mix) + MOT_THST_HOVER mix)`` (``AC_AttitudeControl_Multi::get_throttle_avg_max``;
+  ``mix`` slews between ``ATC_THR_MIX_MIN`` 0.1 and ``_MAX`` 0.5 as ``Copter::update_throttle_thr_mix``
+  decides) and scales roll, pitch and yaw down beyond it (``AP_MotorsMatrix::output_armed_stabilizing``),
+  so a saturated attitude demand on the ground cannot lift the vehicle.
 - Land detector (``ArduCopter/land_detector.cpp`` ``update_land_detector``): disarmed ->
   landed; landed and throttle above half of hover -> not landed; not landed, throttle at its
   lower limit, throttle mix at minimum (no lean target over 15 deg, no angle error over
@@ -97,6 +102,7 @@ LAND_CHECK_LARGE_ANGLE_RAD = math.radians(15.0)  # land_detector.cpp LAND_CHECK_
 LAND_CHECK_ANGLE_ERROR_RAD = math.radians(30.0)  # land_detector.cpp LAND_CHECK_ANGLE_ERROR_DEG
 THR_MIX_MIN, THR_MIX_MAX = 0.1, 0.5  # AC_AttitudeControl_Multi: ATC_THR_MIX_MIN / _MAX defaults
 Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+
 
 def throttle_boosted(throttle: float, q_wxyz, enabled: bool) -> float:
     """``AC_AttitudeControl_Multi::get_throttle_boosted``: ``throttle * inverted * boost`` with
