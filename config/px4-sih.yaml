@@ -47,3 +47,6 @@ safety:
 acceptance:
   pos_rmse_settled_m_max: 0.35
   att_err_max_settled_max: 0.05
+
+sim:
+  drag_linear_n_s_m: [1.0, 1.0, 1.0]   # SIH_KDV: -1 N s/m x velocity (sih.cpp generate_force_and_torques)
