@@ -29,7 +29,7 @@
 # height drifts 0.2-0.5 m there once the motors spin): 2 of 10 ground starts (both towards the
 # demo's start, 5.8 m off diagonally) tilted to the 45 deg
 # clamp on the ground. Run `fly --realtime 20` on a shared machine, and give PX4
-# EKF2_GYR_NOISE 0.1 / EKF2_ACC_NOISE 1.0 (bench/px4_sih/README.md).
+# EKF2_GYR_NOISE 0.1 / EKF2_ACC_NOISE 1.0 (tools/px4_sih/README.md).
 extends: x500.yaml
 vehicle: vehicles/px4_sih_quad.yaml
 
