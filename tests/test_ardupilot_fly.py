@@ -28,9 +28,10 @@ SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,
 
 
 @pytest.fixture
-def ardupilot(tmp_path):
+def ardupilot(tmp_path, request):
     port = free_udp_port()
-    proc, info = start_vehicle(vehicle_command(port, "ardupilot", CONFIG, tmp_path / "vehicle"))
+    extra = tuple(getattr(request, "param", ()))
+    proc, info = start_vehicle(vehicle_command(port, "ardupilot", CONFIG, tmp_path / "vehicle", extra))
     try:
         yield port, tmp_path
     finally:
@@ -103,3 +104,33 @@ def test_guided_options_put_back_after_the_flight_unless_kept(ardupilot, restore
     # the vehicle's own log: GUIDED before it armed
     kinds = [(e["kind"], e["data"].get("new")) for e in _events(tmp) if e.get("type") == "event"]
     assert kinds.index(("mode", "GUIDED")) < [k for k, _ in kinds].index("arm")
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("ardupilot", [("--firmware", "4.0.7")], indirect=True)
+def test_old_arducopter_is_named_as_too_old(ardupilot):
+    port, tmp = ardupilot
+    rc, out, err = _fly(port, *SHORT, "--duration", "2")
+    assert rc == 2, err
+    assert "firmware ArduPilot 4.0.7" in err
+    assert err.strip().splitlines()[-1].endswith(
+        "ArduCopter 4.0.7 is too old: it has no GUID_OPTIONS (added in 4.1), so SET_ATTITUDE_TARGET.thrust is "
+        "always a climb rate; update the firmware to 4.1 or newer")
+    assert "did not answer" not in err
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("ardupilot", [("--firmware", "4.0.7")], indirect=True)
+def test_old_arducopter_broadcast_acks_and_attitude_instead_of_the_quaternion(ardupilot):
+    """The position output needs no GUID_OPTIONS, so it flies 4.0.7: its COMMAND_ACKs come to
+    0/0 (taken as ours), and ATTITUDE (30) stands in for the refused ATTITUDE_QUATERNION (31)."""
+    port, tmp = ardupilot
+    rc, out, err = _fly(port, *SHORT, "--set", "controller.output=position", "--duration", "3", "--json")
+    assert rc == 0, err[-2000:]
+    assert "SET_MESSAGE_INTERVAL ATTITUDE_QUATERNION (31) at 100 Hz refused (MAV_RESULT 4): asking for ATTITUDE (30) instead" in err
+    assert "no ACK for SET_MESSAGE_INTERVAL" not in err
+    fig = json.loads(out)
+    tel = fig["loop"]["telemetry"]
+    assert set(tel["streams"]) == {"ATTITUDE", "LOCAL_POSITION_NED"} and tel["streams"]["ATTITUDE"]["received"] > 100
+    assert tel["broadcast_acks"] >= 5  # intervals, mode, arming, take-off, disarm
+    assert fig["exit_reason"] == "landed"
