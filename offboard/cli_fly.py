@@ -271,6 +271,13 @@ DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
 def cmd_demo(args) -> int:
     from offboard.cli import _resolve_config
 
+    if args.autopilot == "ardupilot-sitl":  # the real firmware instead of the bundled vehicle
+        from offboard.cli_sitl import cmd_demo_sitl
+
+        return cmd_demo_sitl(args)
+    if args.sitl_binary:
+        raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl")
+    args.config = args.config or "config/default.yaml"
     if args.backend == "mavsdk" and args.autopilot != "px4":
         raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
     if args.backend == "mavsdk" and args.output == "torque":
@@ -328,11 +335,19 @@ def add_subcommands(sub) -> None:
                    help="loop thread at Linux SCHED_FIFO priority PRIO (= --set controller.realtime_priority=PRIO)")
     f.set_defaults(func=cmd_fly)
 
-    d = sub.add_parser("demo", help="start the bundled vehicle and fly the paper's trajectory over UDP")
-    _add_config_args(d)
+    d = sub.add_parser("demo", help="start the bundled vehicle (or ArduPilot's SITL) and fly the paper's "
+                                    "trajectory over UDP")
+    _add_config_args(d, default=None)
+    d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; "
+                                                 "config/ardupilot-sitl.yaml with --autopilot ardupilot-sitl)")
     d.add_argument("--json", action="store_true", help="one JSON object on stdout")
     d.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
-    d.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    d.add_argument("--autopilot", choices=("px4", "ardupilot", "ardupilot-sitl"), default="px4",
+                   help="the bundled vehicle's flavour, or ardupilot-sitl: ArduPilot's own SITL firmware "
+                        "(offboard/sitl.py) in place of the bundled vehicle")
+    d.add_argument("--sitl-binary", default=None, metavar="PATH",
+                   help="the arducopter SITL binary (default: $OFFBOARD_ARDUPILOT_SITL, else "
+                        "../shared/sitl/arducopter beside the repository or the working directory)")
     d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
