@@ -208,3 +208,67 @@ def router():
         yield ep
     finally:
         r.close()
+
+
+# --- real autopilot firmware (tests marked sitl) ------------------------------------------------
+
+SITL_READY_TIMEOUT_S = 90.0  # a fresh ArduCopter SITL is ready after about 42 s
+
+
+def in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def require_sitl_binary(autopilot: str = "ardupilot"):
+    """The SITL binary (offboard.sitl.find_binary); missing: a failure in CI (CI=true), where
+    ../shared/sitl is part of the checkout, a skip with one reason line elsewhere."""
+    from offboard.sitl import SitlNotFound, find_binary
+
+    try:
+        return find_binary(autopilot)
+    except SitlNotFound as exc:
+        if in_ci():
+            pytest.fail(f"{exc} (CI=true: the sitl tests must run)", pytrace=False)
+        pytest.skip(str(exc))
+
+
+@pytest.fixture
+def ardupilot_sitl_binary():
+    return require_sitl_binary("ardupilot")
+
+
+@dataclass
+class SitlVehicle:
+    """A started ArduCopter SITL that can arm in GUIDED; listen on ``url`` (it sends there)."""
+
+    url: str
+    port: int
+    instance: int
+    folder: Path
+    pid: int
+    readiness: object  # offboard.sitl_ready.Readiness
+    process: object  # offboard.sitl.SitlProcess
+
+
+@pytest.fixture
+def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
+    """ArduCopter SITL (offboard.sitl.ArduPilotSitl) started in a fresh folder with a free
+    instance, waited for until ready to arm (offboard.sitl_ready), always stopped; its folder
+    (console log, logs/) is kept under the test's tmp_path/sitl."""
+    from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig
+    from offboard.sitl_ready import NotReady, wait_ardupilot_ready
+
+    sitl = ArduPilotSitl(ArduPilotSitlConfig(ardupilot_sitl_binary.path))
+    proc = sitl.start()
+    try:
+        try:
+            ready = wait_ardupilot_ready(proc.url, SITL_READY_TIMEOUT_S)
+        except NotReady as exc:
+            pytest.fail(str(exc), pytrace=False)
+        yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
+    finally:
+        sitl.stop()
+        try:
+            proc.copy_to(tmp_path / "sitl")
+        finally:
+            proc.remove_folder()
