@@ -128,6 +128,36 @@ def px4_run_script(px4_binary: Path) -> Path:
     return Path(px4_binary).parent.parent / "run.sh"
 
 
+def _is_stub(f: Path) -> bool:
+    """A ``bin/px4-*`` that should be a link to ``px4`` but is a file holding the text "px4"
+    (what copying the tree without ``cp -P`` leaves)."""
+    try:
+        return f.is_file() and not f.is_symlink() and f.stat().st_size <= 8 and f.read_bytes().strip() == b"px4"
+    except OSError:
+        return False
+
+
+def px4_tree(px4_binary: Path, into: Path) -> Path:
+    """The ``run.sh`` to start: the given tree's own, or, when its ``bin/px4-*`` command links
+    are stub files (the startup script then fails with "px4-param: Permission denied"), that
+    of a tree of links built in ``into/.px4`` with those commands linked to ``px4`` (run.sh
+    takes its folder from its own path, ``px4`` puts its folder first in PATH)."""
+    real = Path(px4_binary).parent.parent
+    bin_dir = real / "bin"
+    entries = sorted(bin_dir.iterdir())
+    stubs = {f.name for f in entries if f.name.startswith("px4-") and _is_stub(f)}
+    if not stubs:
+        return real / "run.sh"
+    shadow = Path(into) / ".px4"
+    (shadow / "bin").mkdir(parents=True)
+    for f in entries:
+        os.symlink("px4" if f.name in stubs else f, shadow / "bin" / f.name)
+    for f in sorted(real.iterdir()):
+        if f.name != "bin":
+            os.symlink(f, shadow / f.name)
+    return shadow / "run.sh"
+
+
 # --- instances, ports, locks ---------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -145,9 +175,10 @@ def ardupilot_ports(instance: int) -> tuple[Port, ...]:
 
 
 def px4_ports(instance: int) -> tuple[Port, ...]:
-    """What ``px4 -i N`` binds: its offboard link's local UDP 14580+N, its GCS link's 18570+N,
-    and the port its offboard link sends to (14540+N), which our side binds."""
-    return (Port("udp", 14580 + instance), Port("udp", 18570 + instance), Port("udp", 14540 + instance))
+    """What ``px4 -i N`` binds (every interface, UDP): its MAVLink links' local ports 14580+N
+    (offboard), 18570+N (GCS), 13030+N, 14280+N, 19450+N, and the port its offboard link
+    sends to (14540+N), which our side binds."""
+    return tuple(Port("udp", base + instance) for base in (14540, 14580, 18570, 13030, 14280, 19450))
 
 
 def port_free(port: Port) -> bool:
@@ -534,7 +565,7 @@ class Px4Sitl(_SitlBase):
             port = 14540 + n
             sock = _loopback_udp_socket(port)
             folder = _fresh_folder(c.folder, f"offboard-sitl-px4-I{n}-")
-            cmd = ["bash", str(run_sh), str(folder), str(n)]
+            cmd = ["bash", str(px4_tree(Path(c.binary), folder)), str(folder), str(n)]
             t0 = time.monotonic()
             try:
                 out = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=10.0)

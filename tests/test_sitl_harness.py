@@ -242,3 +242,22 @@ def test_ready_only_when_gps_ekf_prearm_and_position_all_hold():
     assert (r.gps_fix_s, r.ekf_origin_text_s, r.using_gps_text_s, r.prearm_s, r.ekf_position_s) == (10, 20, 41, 24, 42)
     feed(43, _Msg("SYS_STATUS", onboard_control_sensors_present=pre, onboard_control_sensors_health=0))
     assert not w.done() and r.missing() == ["pre-arm checks"]
+
+
+def test_px4_tree_links_stub_commands_to_px4(tmp_path):
+    real = tmp_path / "px4"
+    px4 = _exe(real / "bin" / "px4")
+    (real / "bin" / "px4-param").write_text("px4")  # a link copied as a file
+    _exe(real / "bin" / "px4-alias.sh", "#!/bin/sh\n# generated aliases\n")
+    _exe(real / "run.sh")
+    (real / "etc").mkdir()
+    run_sh = S.px4_tree(px4, tmp_path / "work")
+    shadow = tmp_path / "work" / ".px4"
+    assert run_sh == shadow / "run.sh" and run_sh.resolve() == (real / "run.sh").resolve()
+    assert os.readlink(shadow / "bin" / "px4-param") == "px4"
+    assert (shadow / "bin" / "px4").resolve() == px4.resolve()
+    assert (shadow / "bin" / "px4-alias.sh").resolve() == (real / "bin" / "px4-alias.sh").resolve()
+    assert (shadow / "etc").resolve() == (real / "etc").resolve()
+    os.unlink(real / "bin" / "px4-param")
+    os.symlink("px4", real / "bin" / "px4-param")  # a proper tree is used as it is
+    assert S.px4_tree(px4, tmp_path / "work2") == real / "run.sh"
