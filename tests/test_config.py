@@ -582,7 +582,9 @@ def _manifold_attitude_bandwidth(cfg) -> float:
 def test_presets_flying_rates_keep_the_manifold_inside_the_rate_loop_bandwidth(preset):
     """With Table 3's gains on the X500 (38 rad/s) the bundled PX4-like rate loop oscillated by
     +-13 deg in `offboard demo --config config/x500.yaml`; the default gains (7.7) fly it."""
-    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / preset)
+    from offboard.flight_params import load_flight_config  # presets for `fly` may carry mission/safety/link
+
+    cfg = load_flight_config(Path(__file__).resolve().parents[1] / "config" / preset).base
     bw = _manifold_attitude_bandwidth(cfg)
     # the closed form `fly` warns with agrees with the controller's own output
     from offboard.control.attitude import manifold_bandwidth_rad_s
