@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -156,9 +157,11 @@ def test_demo_flies_against_the_real_sitl_and_keeps_its_log(ardupilot_sitl_binar
 
 
 def test_conformance_real_sitl_vs_bundled_ardupilot(ardupilot_sitl, sim_vehicle):
-    real = conformance.run(ardupilot_sitl.url)
     bundled_vehicle = sim_vehicle(autopilot="ardupilot")
-    bundled = conformance.run(f"udpin://127.0.0.1:{bundled_vehicle.port}")
+    with ThreadPoolExecutor(1) as pool:  # the two runs side by side (about 35 s each)
+        bundled_run = pool.submit(conformance.run, f"udpin://127.0.0.1:{bundled_vehicle.port}")
+        real = conformance.run(ardupilot_sitl.url)
+        bundled = bundled_run.result(timeout=120)
     assert real["completed"], real["_errors"]
     assert bundled["completed"], bundled["_errors"]
     assert real["discover"]["autopilot"] == bundled["discover"]["autopilot"] == MAV_AUTOPILOT_ARDUPILOTMEGA
