@@ -255,11 +255,14 @@ def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
     """ArduCopter SITL (offboard.sitl.ArduPilotSitl) started in a fresh folder with a free
     instance, waited for until ready to arm (offboard.sitl_ready), always stopped; its folder
     (console log, logs/) is kept under the test's tmp_path/sitl."""
-    from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig
+    from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
     from offboard.sitl_ready import NotReady, wait_ardupilot_ready
 
     sitl = ArduPilotSitl(ArduPilotSitlConfig(ardupilot_sitl_binary.path))
-    proc = sitl.start()
+    try:
+        proc = sitl.start()  # stopped again by start() itself when it fails
+    except SitlError as exc:
+        pytest.fail(str(exc), pytrace=False)
     try:
         try:
             ready = wait_ardupilot_ready(proc.url, SITL_READY_TIMEOUT_S)
