@@ -32,7 +32,7 @@ import socket
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Mapping, Optional, Sequence
 
@@ -600,21 +600,3 @@ class Px4Sitl(_SitlBase):
             pass
         except PermissionError:
             os.kill(p.pid, sig)
-
-
-@dataclass(frozen=True)
-class SitlSpec:
-    """What a caller asks for: which firmware, from where (None: :func:`find_binary`)."""
-
-    autopilot: Autopilot = "ardupilot"
-    binary: Optional[str] = None
-    speedup: float = 1.0
-    extra_args: tuple[str, ...] = field(default_factory=tuple)
-
-
-def make_sitl(spec: SitlSpec) -> _SitlBase:
-    """The process manager for ``spec`` (the binary located now: SitlNotFound if it is not)."""
-    found = find_binary(spec.autopilot, spec.binary)
-    if spec.autopilot == "ardupilot":
-        return ArduPilotSitl(ArduPilotSitlConfig(found.path, speedup=spec.speedup, extra_args=spec.extra_args))
-    return Px4Sitl(Px4SitlConfig(found.path))

@@ -204,7 +204,7 @@ def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
             if now - last_hb >= 1.0:
                 link.send_heartbeat()
                 last_hb = now
-            link._wait(0.05)  # noqa: SLF001 - the link's socket wait (what fly's loop uses too)
+            time.sleep(0.05)  # a few messages a second: no need to wake on each
             for m in link.poll():
                 w.feed(m)
         w.r.ready_s = w.now()
