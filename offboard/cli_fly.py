@@ -266,6 +266,8 @@ def realtime_priorities(choice: str, log) -> tuple[int, int]:
 
 BACKENDS = ("pymavlink", "mavsdk")
 DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
+# the preset a demo flies unless --config says otherwise
+DEMO_CONFIG = {"px4": "config/default.yaml", "ardupilot": "config/ardupilot.yaml"}
 
 
 def cmd_demo(args) -> int:
@@ -277,7 +279,7 @@ def cmd_demo(args) -> int:
         return cmd_demo_sitl(args)
     if args.sitl_binary:
         raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl")
-    args.config = args.config or "config/default.yaml"
+    args.config = args.config or DEMO_CONFIG[args.autopilot]
     if args.backend == "mavsdk" and args.autopilot != "px4":
         raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
     if args.backend == "mavsdk" and args.output == "torque":
@@ -338,8 +340,9 @@ def add_subcommands(sub) -> None:
     d = sub.add_parser("demo", help="start the bundled vehicle (or ArduPilot's SITL) and fly the paper's "
                                     "trajectory over UDP")
     _add_config_args(d, default=None)
-    d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; "
-                                                 "config/ardupilot-sitl.yaml with --autopilot ardupilot-sitl)")
+    d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; config/ardupilot.yaml "
+                                                 "with --autopilot ardupilot; config/ardupilot-sitl.yaml with "
+                                                 "--autopilot ardupilot-sitl)")
     d.add_argument("--json", action="store_true", help="one JSON object on stdout")
     d.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
     d.add_argument("--autopilot", choices=("px4", "ardupilot", "ardupilot-sitl"), default="px4",

@@ -288,15 +288,15 @@ class VehicleChanges:
             kept = [f"{n} = {_num(v)}" for n, (_old, v) in self.params.items()]
             log(f"kept on the vehicle (mission.restore_on_exit is false): {', '.join(kept + ([f'intervals of {names}'] if names else []))}")
             return
-        failed = []
+        failed = []  # bounded: at most about 1 s a parameter and 0.4 s an interval on a lossy link
         for name, (old, _v) in self.params.items():
             try:
-                link.param_set(name, old, timeout_s=2.0)
+                link.param_set(name, old, timeout_s=1.0)
             except L.LinkError:
                 failed.append(name)
         for mid, interval_us in self.intervals.items():
             try:
-                link.set_message_interval_us(mid, interval_us, timeout_s=1.0)
+                link.command(L.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, float(interval_us)), timeout_s=0.4, retries=1)
             except L.LinkError:
                 failed.append(MSG_NAMES.get(mid, str(mid)))
         line = "restored on the vehicle: " + ", ".join(what + ([f"message intervals of {names}"] if names else []))

@@ -1355,10 +1355,6 @@ class MavlinkLink:
                                lambda m: m.message_id == msg_id)
         return None if m is None else int(m.interval_us)
 
-    def set_message_interval_us(self, msg_id: int, interval_us: float, timeout_s: float = 1.5) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL with the interval as the protocol has it (us; -1 stop,
-        0 the autopilot's default). Returns the MAV_RESULT."""
-        return self.command(MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, float(interval_us)), timeout_s)
 
     def set_mode(self, flavour: Flavour, name: str, armed: bool, timeout_s: float = 1.5) -> int:
         """MAV_CMD_DO_SET_MODE for a mode of offboard.modes. Returns the MAV_RESULT."""

@@ -359,7 +359,7 @@ class Mission:
         self._takeoff_len = self._takeoff_traj.duration_s
         if self._ground_start:  # hold the heading the vehicle has through the climb, turn after it
             self._takeoff_traj = TakeoffPath(self._takeoff_traj, yaw0, first.yaw_rad, self._climb_len,
-                                             max(self._takeoff_len, self._climb_len + 1.0))
+                                             self._takeoff_len + self.p.takeoff_settle_s)
 
     def _on_ground_now(self, obs: Observation) -> bool:
         """TAKEOFF: has the vehicle not left the ground yet? Latched once it has."""

@@ -190,7 +190,11 @@ class MavlinkFace:
         firmware = getattr(self.ap, "firmware", None)  # ArduPilot flavour only
         self.legacy = firmware is not None and firmware.legacy
         self.no_ap_message = firmware.no_ap_message if firmware is not None else frozenset()
-        self.intervals: dict[int, Optional[float]] = {STREAM_IDS[n]: 1.0 / r for n, r in DEFAULT_RATES_HZ.items()
+        # PX4 streams its onboard-link defaults from boot; ArduCopter nothing but HEARTBEAT until
+        # a ground station asks (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM)
+        quiet = self.flavour == "ardupilot"
+        self.intervals: dict[int, Optional[float]] = {STREAM_IDS[n]: None if quiet else 1.0 / r
+                                                      for n, r in DEFAULT_RATES_HZ.items()
                                                       if STREAM_IDS[n] not in self.no_ap_message}
         self.next_due: dict[int, float] = {mid: 0.0 for mid in self.intervals}
         self.next_heartbeat = 0.0
@@ -490,6 +494,10 @@ class MavlinkFace:
     def heartbeat(self, t: float) -> None:
         ap = self.ap
         base = modes.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (modes.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+        if self.flavour == "ardupilot":  # GCS_MAVLINK_Copter::base_mode: stabilize and manual input always,
+            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            if ap.mode in ("GUIDED", "LOITER", "LAND", "RTL"):  # guided while its position controller runs
+                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
         self._send(t, self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, modes.mav_autopilot_of(self.flavour),
                                                 base, ap.custom_mode, status))

@@ -136,8 +136,9 @@ def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
         outcomes = list(ex.map(one, F.MISSION_PHASES))
     for phase, oc in zip(F.MISSION_PHASES, outcomes):
         _allowed(oc)
-        if phase in ("LAND", "DISARM") and not oc.fig:
-            # the signal came as the flight ended: past the loop, Ctrl-C just stops the program
+        if phase in ("LAND", "DISARM") and (not oc.fig or oc.exit_reason == "landed"):
+            # the signal came as the flight ended: past the loop (putting back what the flight
+            # changed on the vehicle), Ctrl-C just stops the program
             assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
             continue
         assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)

@@ -130,6 +130,7 @@ def test_ardupilot_guided_climb_then_timeout_and_land(sim_vehicle, mav_client):
     c = mav_client(v.port)
     hb = c.discover()
     assert hb.autopilot == ml.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert c.set_interval("LOCAL_POSITION_NED", 20.0) == ml.MAV_RESULT_ACCEPTED  # ArduCopter streams nothing unasked
     for name, value in (("GUID_TIMEOUT", 1.0), ("SIM_FS_LAND_T", 1.0)):
         c.mav.param_set_send(c.target[0], c.target[1], name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
         pv = c.wait("PARAM_VALUE", lambda m, n=name: m.param_id == n, 3.0)
