@@ -481,6 +481,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 bus.acted(k, act)
             if act.phase != prev_phase:
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
+                if prev_phase == Phase.WAIT_ESTIMATE:
+                    streams.begin_flight(t_cycle)
                 prev_phase = act.phase
             act, cmd, out, dt, new_state = step.decide(act, obs, state, fresh, mission)
             if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES \

@@ -267,7 +267,8 @@ class StreamSupervisor:
     of its requested period (at least ``late_min_s``) is re-requested, at most once every
     ``retry_s``; every re-request is counted. ``as_dict`` gives, per stream, the requested and
     measured rate, the lowest rate over any ``window_s`` window, the longest gap and the
-    re-requests (``loop.telemetry.streams`` in the JSON).
+    re-requests (``loop.telemetry.streams`` in the JSON); the gap and the lowest rate count from
+    :meth:`begin_flight` (the runner calls it once the mission is past WAIT_ESTIMATE).
     """
 
     def __init__(self, requested: dict[str, tuple[int, float]], *, late_periods: float = 4.0,
@@ -289,6 +290,16 @@ class StreamSupervisor:
         """Begin supervising (after the streams were requested): ages count from here."""
         for n in self.requested:
             self._asked.setdefault(n, now_s)
+
+    def begin_flight(self, now_s: float) -> None:
+        """The longest gap and the lowest rate count from here (the flight proper: the
+        vehicle may stream slowly or not at all before the estimate is there)."""
+        for name in self.requested:
+            self._max_gap[name] = 0.0
+            self._min_rate.pop(name, None)
+            if name in self._last:
+                self._max_gap[name] = now_s - self._last[name]
+                self._win_start[name], self._win_count[name] = now_s, 0
 
     def received(self, name: str, rx_s: float) -> None:
         if name not in self.requested:
@@ -329,7 +340,7 @@ class StreamSupervisor:
         for name, (mid, hz) in self.requested.items():
             n, first = self._count[name], self._first.get(name)
             span = (self._last[name] - first) if n > 1 else 0.0
-            gap = max(self._max_gap[name], self.age_s(name, now_s)) if n else math.inf
+            gap = self._max_gap[name] if n else math.inf
             out[name] = {"message_id": mid, "requested_hz": hz, "received": n,
                          "rate_hz": round(n / span, 2) if span > 0 else None,
                          "min_rate_hz": None if name not in self._min_rate else round(self._min_rate[name], 2),

@@ -250,15 +250,14 @@ class SitlVehicle:
     process: object  # offboard.sitl.SitlProcess
 
 
-@pytest.fixture
-def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
+def _ardupilot_sitl(binary, keep_dir: Path):
     """ArduCopter SITL (offboard.sitl.ArduPilotSitl) started in a fresh folder with a free
     instance, waited for until ready to arm (offboard.sitl_ready), always stopped; its folder
-    (console log, logs/) is kept under the test's tmp_path/sitl."""
+    (console log, logs/) is kept under ``keep_dir``."""
     from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
     from offboard.sitl_ready import NotReady, wait_ardupilot_ready
 
-    sitl = ArduPilotSitl(ArduPilotSitlConfig(ardupilot_sitl_binary.path))
+    sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
     try:
         proc = sitl.start()  # stopped again by start() itself when it fails
     except SitlError as exc:
@@ -272,6 +271,20 @@ def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
     finally:
         sitl.stop()
         try:
-            proc.copy_to(tmp_path / "sitl")
+            proc.copy_to(keep_dir)
         finally:
             proc.remove_folder()
+
+
+@pytest.fixture
+def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
+    """A ready ArduCopter SITL for one test (see ``_ardupilot_sitl``)."""
+    yield from _ardupilot_sitl(ardupilot_sitl_binary, tmp_path / "sitl")
+
+
+@pytest.fixture(scope="module")
+def ardupilot_sitl_module(tmp_path_factory):
+    """One ready ArduCopter SITL shared by the tests of a module, flown one after another
+    (start-up and EKF convergence take about 42 s)."""
+    binary = require_sitl_binary("ardupilot")
+    yield from _ardupilot_sitl(binary, tmp_path_factory.mktemp("sitl"))

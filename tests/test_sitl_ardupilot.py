@@ -29,34 +29,16 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_TYPE_QUADROTOR = 2
 
 # Every difference between the real ArduCopter SITL (first value) and the bundled ArduPilot
-# flavour (second) that today's code shows, with why. Entries marked (*) are what the bundled
-# flavour's current rework (boot in STABILIZE, arming refused in LAND with a STATUSTEXT,
-# partial masks rejected, REQUEST_DATA_STREAM groups) should remove; the test prints the
-# entries that no longer differ so that they can be deleted.
+# flavour (second) that remains, with why. The test fails on a difference that is not here,
+# and on an entry here that no longer differs (the list stays exact).
 EXPLAINED: dict[str, str] = {
-    "discover.base_mode":
-        "ArduCopter sets STABILIZE_ENABLED | MANUAL_INPUT_ENABLED (| GUIDED_ENABLED while its position "
-        "controller runs) besides CUSTOM_MODE_ENABLED (81 in STABILIZE); the bundled face sets CUSTOM_MODE_ENABLED only (1)",
-    "discover.base_mode_flags": "the same base_mode, as flag names",
-    "discover.custom_mode": "(*) ArduCopter boots in STABILIZE (0); the bundled ArduPilot flavour boots in LOITER (5)",
     "unrequested.types":
-        "ArduCopter streams nothing but HEARTBEAT to a new ground station until asked; the bundled vehicle streams "
-        "PX4's onboard-link defaults in both flavours, plus its own NAMED_VALUE_INT setpoint counters",
-    "arm_in_land.ack": "(*) ArduCopter refuses arming in LAND with MAV_RESULT_FAILED (4); the bundled vehicle with DENIED (2)",
-    "arm_in_land.statustext":
-        "(*) ArduCopter says why in a STATUSTEXT ('Arm: LAND mode not armable'); the bundled vehicle sends none",
-    "arm_in_land.statustext_says_land": "(*) the same STATUSTEXT",
-    "modes.2_STABILIZE.ack": "(*) the bundled ArduPilot flavour has GUIDED, GUIDED_NOGPS, LOITER, LAND only: STABILIZE DENIED (2)",
-    "modes.2_STABILIZE.custom_mode": "(*) so it stays in LOITER (5)",
-    "modes.3_ALT_HOLD.ack": "the bundled ArduPilot flavour has no ALT_HOLD: DENIED (2)",
-    "modes.3_ALT_HOLD.custom_mode": "so it stays in LOITER (5)",
-    "attitude_target.3.taken":
-        "(*) ArduCopter takes body rates all three or none, with or without an attitude (type_mask 3 re-initialises "
-        "GUIDED); the bundled vehicle checks that only when the attitude is ignored, so it takes 3",
-    "attitude_target.ack_85": "the bundled vehicle does not stream POSITION_TARGET_LOCAL_NED (DENIED, 2)",
-    "data_stream.LOCAL_POSITION_NED.rate_class_after":
-        "(*) ArduCopter's REQUEST_DATA_STREAM(all, 4 Hz) sets the POSITION group, LOCAL_POSITION_NED in it, to 4 Hz; "
-        "the bundled vehicle ignores REQUEST_DATA_STREAM (stays at 20 Hz)",
+        "the bundled vehicle also sends its own NAMED_VALUE_INT counters (rejected setpoints by kind), which "
+        "its tests read; ArduCopter sends nothing but HEARTBEAT until asked",
+    "modes.3_ALT_HOLD.ack": "the bundled ArduPilot flavour has no ALT_HOLD (it needs a pilot's throttle): DENIED (2)",
+    "modes.3_ALT_HOLD.custom_mode": "so it stays in the mode it was in",
+    "attitude_target.ack_85":
+        "the bundled vehicle does not stream POSITION_TARGET_LOCAL_NED (its SET_MESSAGE_INTERVAL is DENIED, 2)",
 }
 
 
@@ -116,9 +98,8 @@ def test_demo_with_a_missing_sitl_binary_exits_2_with_one_line():
 
 
 def test_demo_flies_against_the_real_sitl_and_keeps_its_log(ardupilot_sitl_binary, tmp_path):
-    """The demo starts the SITL, waits until it can arm, flies (today the flight ends in a
-    failsafe at take-off: a controller-side problem being worked on), stops the SITL, and
-    writes the usual outputs plus the SITL's folder; the exit code is the flight's."""
+    """The demo starts the SITL, waits until it can arm, flies from the ground, lands, stops
+    the SITL, and writes the usual outputs plus the SITL's folder; accepted, exit 0."""
     from offboard.sitl import pid_alive
 
     out = tmp_path / "demo"
@@ -140,12 +121,12 @@ def test_demo_flies_against_the_real_sitl_and_keeps_its_log(ardupilot_sitl_binar
                 os.kill(pid, signal.SIGKILL)
         pytest.fail(f"demo did not finish within 240 s: {stderr[-2000:]}")
     assert "Traceback" not in stderr, stderr[-3000:]
-    assert proc.returncode in (0, 1), stderr[-3000:]
+    assert proc.returncode == 0, stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     print(f"\ndemo: exit {proc.returncode}, {summary['exit_reason']}; modes "
           + " -> ".join(m["mode"] for m in summary["mode_changes"]))
     assert summary["autopilot"] == "ardupilot-sitl" and summary["flavour"] == "ardupilot"
-    assert (proc.returncode == 0) == bool(summary["accepted"] and "failsafe" not in stderr)
+    assert summary["accepted"] and summary["exit_reason"] == "landed" and "FAILSAFE" not in stderr
     ready = summary["sitl"]["readiness"]
     assert ready["ready_s"] is not None and ready["gps_fix_type"] >= 3
     assert not pid_alive(summary["sitl"]["pid"])
@@ -176,7 +157,6 @@ def test_conformance_real_sitl_vs_bundled_ardupilot(ardupilot_sitl, sim_vehicle)
     for key, (va, vb) in diffs.items():
         print(f"  {key}: {va!r} | {vb!r}" + ("" if key in EXPLAINED else "   <- NOT EXPLAINED"))
     stale = sorted(set(EXPLAINED) - set(diffs))
-    for key in stale:
-        print(f"  no longer different (remove from EXPLAINED): {key}")
     unexplained = {k: v for k, v in diffs.items() if k not in EXPLAINED}
     assert not unexplained, f"differences not in EXPLAINED (real, bundled): {unexplained}"
+    assert not stale, f"no longer different, remove from EXPLAINED: {stale}"
