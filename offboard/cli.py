@@ -33,13 +33,26 @@ def _add_config_args(p: argparse.ArgumentParser, default: str | None = "config/d
 
 
 def _resolve_config(path: str) -> Path:
-    """A config path as given, else relative to the repository (so `offboard` works from
-    any folder for the bundled presets)."""
+    """A config path as given, else one of the bundled presets: ``config/NAME`` of the
+    repository, or of the installed package (``offboard.presets`` is the repository's
+    ``config/``, shipped as package data), so that `offboard` works from any folder."""
     p = Path(path)
     if p.exists() or p.is_absolute():
         return p
     bundled = Path(__file__).resolve().parent.parent / path
-    return bundled if bundled.exists() else p
+    if bundled.exists():
+        return bundled
+    parts = p.parts[1:] if p.parts[:1] == ("config",) else p.parts
+    if parts:
+        try:
+            from importlib.resources import files
+
+            shipped = Path(str(files("offboard.presets").joinpath(*parts)))
+            if shipped.exists():
+                return shipped
+        except (ModuleNotFoundError, TypeError):
+            pass
+    return p
 
 
 def cmd_simulate(args) -> int:

@@ -265,7 +265,7 @@ def realtime_priorities(choice: str, log) -> tuple[int, int]:
 
 
 BACKENDS = ("pymavlink", "mavsdk")
-DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0}
+DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "torque": 250.0, "position": 100.0}
 # the preset a demo flies unless --config says otherwise
 DEMO_CONFIG = {"px4": "config/default.yaml", "ardupilot": "config/ardupilot.yaml"}
 
@@ -279,6 +279,9 @@ def cmd_demo(args) -> int:
         return cmd_demo_sitl(args)
     if args.sitl_binary:
         raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl")
+    if args.output == "position":
+        raise _usage("--output position: the bundled vehicle does not take SET_POSITION_TARGET_LOCAL_NED "
+                     "(the position baseline is the real autopilot's: --autopilot ardupilot-sitl)")
     args.config = args.config or DEMO_CONFIG[args.autopilot]
     if args.backend == "mavsdk" and args.autopilot != "px4":
         raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
@@ -351,7 +354,10 @@ def add_subcommands(sub) -> None:
     d.add_argument("--sitl-binary", default=None, metavar="PATH",
                    help="the arducopter SITL binary (default: $OFFBOARD_ARDUPILOT_SITL, else "
                         "../shared/sitl/arducopter beside the repository or the working directory)")
-    d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
+    d.add_argument("--output", choices=("rates", "attitude", "torque", "position"), default="rates",
+                   help="what is sent: body rates + thrust, attitude + thrust, torque + thrust (bundled vehicle "
+                        "only), or position: the autopilot's own position control flying the same reference, "
+                        "the baseline (default: %(default)s)")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.add_argument("--key-file", default=None, metavar="PATH",

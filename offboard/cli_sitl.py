@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 SITL_CONFIG = "config/ardupilot-sitl.yaml"
-SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0}
+SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0}
 
 
 def cmd_demo_sitl(args) -> int:
@@ -27,7 +27,7 @@ def cmd_demo_sitl(args) -> int:
         raise _usage("--autopilot ardupilot-sitl: --backend pymavlink only (MAVSDK's flight modes are PX4's)")
     if args.output not in SITL_DEMO_RATE_HZ:
         raise _usage(f"--autopilot ardupilot-sitl: --output {args.output} is not offered "
-                     f"(ArduCopter ignores SET_ACTUATOR_CONTROL_TARGET; use rates or attitude)")
+                     f"(ArduCopter ignores SET_ACTUATOR_CONTROL_TARGET; use rates, attitude or position)")
     if args.key_file:
         raise _usage("--autopilot ardupilot-sitl: --key-file is not offered (the SITL has no signing key set up)")
     try:
