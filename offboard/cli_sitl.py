@@ -40,7 +40,7 @@ def cmd_demo_sitl(args) -> int:
     fcfg = _load(config, overrides)
     _check_bus(fcfg, args.backend)
     log = _log(args.json)
-    ctrl_prio, _ = realtime_priorities(args.realtime, log)
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
     if ctrl_prio:
         fcfg = _load(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
     out = Path(args.out)
@@ -55,6 +55,11 @@ def cmd_demo_sitl(args) -> int:
             return EXIT_FAILED
         log(f"ArduPilot SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
             f"MAVLink to {proc.url}, folder {proc.folder}")
+        if veh_prio:  # as the bundled vehicle: the autopilot below the controller, above the rest
+            from offboard.rt import set_process_fifo
+
+            ok = set_process_fifo(proc.pid, veh_prio)
+            log(f"SITL at SCHED_FIFO {veh_prio}" if ok else "note: the SITL keeps normal scheduling (not permitted)")
         log(f"waiting up to {timeout_s:g} s until it can arm in GUIDED (GPS fix, EKF using GPS, pre-arm checks)")
         try:
             ready = wait_ardupilot_ready(proc.url, timeout_s, log=log)

@@ -88,3 +88,17 @@ def permitted(priority: int = AUTO_CONTROLLER_PRIORITY) -> bool:
             return True
     except RealtimeError:
         return False
+
+
+def set_process_fifo(pid: int, priority: int) -> bool:
+    """Every thread of another process (a SITL autopilot the demo started) at SCHED_FIFO
+    ``priority``; False where not permitted (nothing changed then)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError):
+        return False
+    return True

@@ -100,3 +100,25 @@ def test_demo_realtime_flag_is_validated():
     p = _run([sys.executable, "-m", "offboard", "demo", "--realtime", "fast", "--duration", "1"])
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "--realtime 'fast': expected auto, off or a priority" in lines[0]
+
+
+def test_set_process_fifo_sets_every_thread_of_another_process():
+    import time
+
+    from offboard.rt import permitted, set_process_fifo
+
+    if not permitted(10):
+        pytest.skip("SCHED_FIFO not permitted here")
+    p = subprocess.Popen([sys.executable, "-c", "import threading, time; threading.Thread(target=time.sleep, "
+                          "args=(20,), daemon=True).start(); time.sleep(20)"])
+    try:
+        time.sleep(0.3)
+        assert set_process_fifo(p.pid, 10) is True
+        tids = [int(t) for t in os.listdir(f"/proc/{p.pid}/task")]
+        assert len(tids) >= 2
+        assert all(os.sched_getscheduler(t) == os.SCHED_FIFO and os.sched_getparam(t).sched_priority == 10
+                   for t in tids)
+    finally:
+        p.kill()
+        p.wait(5)
+    assert set_process_fifo(p.pid, 10) is False  # gone: nothing to change, no exception
