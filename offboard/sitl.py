@@ -320,17 +320,27 @@ class SitlProcess:
 
     @property
     def logs(self) -> Path:
-        return self.folder / "logs"
+        """Where the firmware writes its flight logs (ArduPilot ``logs/*.BIN``, PX4 ``log/DATE/*.ulg``)."""
+        return self.folder / ("log" if self.autopilot == "px4" else "logs")
 
     def alive(self) -> bool:
         return pid_alive(self.pid)
 
     def copy_to(self, dst: Path) -> Path:
-        """Copy its folder (console log, logs/, parameters) to ``dst`` (replaced if present)."""
+        """Copy its folder (console log, logs/ or PX4's log/, parameters) to ``dst`` (replaced if
+        present), without what only points elsewhere: the links at its top (PX4's ``etc``) and
+        the tree of links :func:`px4_tree` built (``.px4``)."""
         dst = Path(dst)
         if dst.exists():
             shutil.rmtree(dst)
-        shutil.copytree(self.folder, dst, symlinks=True)
+        top = Path(self.folder)
+
+        def ignore(folder: str, names: list[str]) -> list[str]:
+            if Path(folder) != top:
+                return []
+            return [n for n in names if n == ".px4" or (top / n).is_symlink()]
+
+        shutil.copytree(self.folder, dst, symlinks=True, ignore=ignore)
         return dst
 
     def remove_folder(self) -> None:
