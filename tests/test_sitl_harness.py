@@ -14,7 +14,8 @@ import pytest
 
 from conftest import REPO
 from offboard import sitl as S
-from offboard.sitl_ready import (EKF_CONST_POS_MODE, EKF_NEEDED, MAV_SYS_STATUS_PREARM_CHECK, _Watch)
+from offboard.sitl_ready import (EKF_CONST_POS_MODE, EKF_NEEDED, ESTIMATOR_NEEDED, MAV_SYS_STATUS_PREARM_CHECK,
+                                 _Px4Watch, _Watch)
 
 
 def _exe(path: Path, text: str = "#!/bin/sh\nexit 0\n") -> Path:
@@ -242,6 +243,48 @@ def test_ready_only_when_gps_ekf_prearm_and_position_all_hold():
     assert (r.gps_fix_s, r.ekf_origin_text_s, r.using_gps_text_s, r.prearm_s, r.ekf_position_s) == (10, 20, 41, 24, 42)
     feed(43, _Msg("SYS_STATUS", onboard_control_sensors_present=pre, onboard_control_sensors_health=0))
     assert not w.done() and r.missing() == ["pre-arm checks"]
+
+
+def test_px4_ready_only_when_estimator_prearm_and_standby_hold_together():
+    # the order a fresh PX4 SIH gives them (offboard/sitl_ready.py's docstring)
+    now = [0.0]
+    w = _Px4Watch(0.0, lambda: now[0], (4, 1), lambda s: None)
+    pre = MAV_SYS_STATUS_PREARM_CHECK
+
+    def feed(t, m):
+        now[0] = t
+        w.feed(m)
+
+    feed(1.0, _Msg("HEARTBEAT", src=(4, 1), system_status=0))
+    feed(1.0, _Msg("LOCAL_POSITION_NED", src=(4, 1)))  # flows before the estimate is usable
+    feed(1.0, _Msg("ESTIMATOR_STATUS", src=(4, 1), flags=0xE5))  # no horizontal position yet
+    feed(1.5, _Msg("GPS_RAW_INT", src=(4, 1), fix_type=3, satellites_visible=10))
+    feed(2.0, _Msg("STATUSTEXT", src=(4, 1), text="Preflight Fail: heading estimate not stable"))
+    feed(2.5, _Msg("ESTIMATOR_STATUS", src=(4, 1), flags=0x3FF))
+    feed(3.0, _Msg("SYS_STATUS", src=(4, 1), onboard_control_sensors_present=0, onboard_control_sensors_health=pre))
+    assert not w.done()
+    r = w.r
+    assert r.missing() == ["system_status STANDBY (is 0)"]
+    assert r.last_failure_text() == "Preflight Fail: heading estimate not stable"
+    feed(3.5, _Msg("HEARTBEAT", src=(1, 1), system_status=3))  # another system: ignored
+    assert not w.done()
+    feed(4.0, _Msg("HEARTBEAT", src=(4, 1), system_status=3))
+    assert w.done() and (r.estimator_s, r.prearm_s, r.standby_s) == (2.5, 3.0, 4.0)
+    feed(4.5, _Msg("ESTIMATOR_STATUS", src=(4, 1), flags=0x3FF & ~ESTIMATOR_NEEDED | 1))  # lost again
+    assert not w.done() and r.missing()[0].startswith("estimator position")
+
+
+def test_copy_to_leaves_out_links_to_elsewhere(tmp_path):
+    folder = tmp_path / "run"
+    (folder / "log" / "2026-01-01").mkdir(parents=True)
+    (folder / "log" / "2026-01-01" / "a.ulg").write_bytes(b"ulog")
+    (folder / "px4.log").write_text("console")
+    (folder / ".px4" / "bin").mkdir(parents=True)
+    os.symlink(tmp_path / "elsewhere", folder / "etc")
+    p = S.SitlProcess("px4", 1, 3, folder, 14543, folder / "px4.log", (), Path("px4"), 0.0)
+    dst = p.copy_to(tmp_path / "out")
+    assert sorted(x.name for x in dst.iterdir()) == ["log", "px4.log"]
+    assert (dst / "log" / "2026-01-01" / "a.ulg").read_bytes() == b"ulog" and p.logs == folder / "log"
 
 
 def test_px4_tree_links_stub_commands_to_px4(tmp_path):
