@@ -199,6 +199,8 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         try:
             try:
                 version = _firmware_version(link, flavour, log)
+                if flavour == "px4" and output == "torque":
+                    _px4_torque_check(version, log)
                 guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, version, changes, log)
                 if flavour == "ardupilot" and mp.disable_angle_boost and output != "position":
                     _angle_boost_off(link, changes, log)
@@ -316,6 +318,25 @@ def _firmware_version(link, flavour, log) -> Optional[tuple[int, int, int]]:
     version = (v >> 24 & 0xFF, v >> 16 & 0xFF, v >> 8 & 0xFF)
     log(f"firmware {'ArduPilot' if flavour == 'ardupilot' else 'PX4'} {'.'.join(map(str, version))}")
     return version
+
+
+PX4_ACTUATOR_CONTROLS_REMOVED = (1, 14)  # the release that dropped SET_ACTUATOR_CONTROL_TARGET
+
+
+def _px4_torque_check(version: Optional[tuple[int, int, int]], log) -> None:
+    """The torque output is SET_ACTUATOR_CONTROL_TARGET, which PX4 ignores since 1.14
+    (design/MAVLINK.md): refuse it before anything is armed when the vehicle says it runs
+    1.14 or newer; an unknown version is flown with a warning (the bundled vehicle reports
+    1.13.3, the last release that took it)."""
+    if version is None:
+        log("warning: no AUTOPILOT_VERSION: if this PX4 is 1.14 or newer it ignores SET_ACTUATOR_CONTROL_TARGET "
+            "(the torque output) and the vehicle will not fly")
+        return
+    if version[:2] >= PX4_ACTUATOR_CONTROLS_REMOVED:
+        removed = ".".join(map(str, PX4_ACTUATOR_CONTROLS_REMOVED))
+        raise FlightSetupError(f"PX4 {'.'.join(map(str, version))} does not take SET_ACTUATOR_CONTROL_TARGET "
+                               f"(the torque output; removed in PX4 {removed}): fly it with --output rates or "
+                               f"--output attitude")
 
 
 def _thrust_semantics(link, flavour, output, allow_set, version, changes: VehicleChanges, log) -> bool:

@@ -101,7 +101,9 @@ COUNTER_NAMES = {"nonfinite": "REJ_NAN", "non_unit_q": "REJ_QNORM", "wrong_targe
 
 # PX4's version reported in AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type,
 # FIRMWARE_VERSION_TYPE_OFFICIAL = 255 (ArduPilot's comes from sim_bridge.ardupilot.Firmware).
-_PX4_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
+# 1.13.3: the last PX4 release that took SET_ACTUATOR_CONTROL_TARGET, which this vehicle takes
+# for the paper's torque loop (`fly` refuses the torque output on PX4 1.14 and newer).
+_PX4_SW_VERSION = (1 << 24) | (13 << 16) | (3 << 8) | 255
 
 
 class _Sink:
