@@ -275,8 +275,14 @@ def cmd_demo(args) -> int:
         from offboard.cli_sitl import cmd_demo_sitl
 
         return cmd_demo_sitl(args)
+    if args.autopilot == "px4-sitl":
+        from offboard.cli_sitl import cmd_demo_px4_sitl
+
+        return cmd_demo_px4_sitl(args)
     if args.sitl_binary:
-        raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl")
+        raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl or px4-sitl")
+    if args.output == "position":
+        raise _usage("--output position: only with --autopilot px4-sitl (the autopilot's own position control)")
     args.config = args.config or "config/default.yaml"
     if args.backend == "mavsdk" and args.autopilot != "px4":
         raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
@@ -339,16 +345,19 @@ def add_subcommands(sub) -> None:
                                     "trajectory over UDP")
     _add_config_args(d, default=None)
     d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; "
-                                                 "config/ardupilot-sitl.yaml with --autopilot ardupilot-sitl)")
+                                                 "config/ardupilot-sitl.yaml with --autopilot ardupilot-sitl, "
+                                                 "config/px4-sih.yaml with --autopilot px4-sitl)")
     d.add_argument("--json", action="store_true", help="one JSON object on stdout")
     d.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
-    d.add_argument("--autopilot", choices=("px4", "ardupilot", "ardupilot-sitl"), default="px4",
-                   help="the bundled vehicle's flavour, or ardupilot-sitl: ArduPilot's own SITL firmware "
-                        "(offboard/sitl.py) in place of the bundled vehicle")
+    d.add_argument("--autopilot", choices=("px4", "ardupilot", "ardupilot-sitl", "px4-sitl"), default="px4",
+                   help="the bundled vehicle's flavour, or ardupilot-sitl / px4-sitl: ArduPilot's or PX4's own "
+                        "SITL firmware (offboard/sitl.py) in place of the bundled vehicle")
     d.add_argument("--sitl-binary", default=None, metavar="PATH",
-                   help="the arducopter SITL binary (default: $OFFBOARD_ARDUPILOT_SITL, else "
-                        "../shared/sitl/arducopter beside the repository or the working directory)")
-    d.add_argument("--output", choices=("rates", "attitude", "torque"), default="rates")
+                   help="the SITL binary (default: $OFFBOARD_ARDUPILOT_SITL or $OFFBOARD_PX4_SITL, else "
+                        "../shared/sitl/arducopter or ../shared/sitl/px4/bin/px4 beside the repository or the "
+                        "working directory)")
+    d.add_argument("--output", choices=("rates", "attitude", "torque", "position"), default="rates",
+                   help="position (PX4's own position control on the same reference): --autopilot px4-sitl only")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.add_argument("--key-file", default=None, metavar="PATH",

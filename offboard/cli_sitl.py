@@ -1,4 +1,5 @@
-"""``offboard demo --autopilot ardupilot-sitl``: the demo against the real ArduCopter SITL.
+"""``offboard demo --autopilot ardupilot-sitl`` and ``--autopilot px4-sitl``: the demo against
+the real ArduCopter or PX4 SITL.
 
 Instead of the bundled vehicle, start ArduPilot's own firmware (``offboard.sitl``), wait
 until it can arm in GUIDED (``offboard.sitl_ready``, bounded), fly the demo from the ground
@@ -6,6 +7,15 @@ through the same ``fly`` path as ``offboard fly`` with ``config/ardupilot-sitl.y
 ``--config`` is given, stop the SITL, and write the usual outputs plus the SITL's own folder
 (its console log, ``logs/`` with the dataflash ``.BIN``, ``eeprom.bin``) to ``OUT/sitl/``.
 The exit code is the flight's (0 only if it landed and met the acceptance bounds).
+
+``--autopilot px4-sitl`` does the same with PX4's own firmware (SIH physics, airframe 10040):
+a fresh temporary folder and a free instance number, the test rig's estimator tuning for
+SIH's sensor noise set first (:data:`PX4_RIG_PARAMS`), a bounded wait until it can arm
+(``offboard.sitl_ready.wait_px4_ready``), the demo with ``config/px4-sih.yaml`` unless
+``--config``, and PX4's folder (``px4.log``, ``log/*/*.ulg``, its parameters) copied to
+``OUT/sitl/``. Outputs ``rates`` and ``attitude`` (SET_ATTITUDE_TARGET), ``position`` (PX4's
+own position control flying the same reference: the baseline), ``torque`` refused by ``fly``
+before arming (PX4 1.14 removed SET_ACTUATOR_CONTROL_TARGET); ``--backend mavsdk`` too.
 """
 
 from __future__ import annotations
@@ -15,6 +25,16 @@ from pathlib import Path
 
 SITL_CONFIG = "config/ardupilot-sitl.yaml"
 SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0}
+
+PX4_SITL_CONFIG = "config/px4-sih.yaml"
+PX4_SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0, "torque": 100.0}
+# The test rig's estimator tuning, not a change to the vehicle: SIH's simulated IMU noise
+# (accelerometer 0.5/1.7/1.4 m/s^2, gyro 0.14/0.07/0.03 rad/s per 4 ms sample, sih.cpp
+# reconstruct_sensors_signals) is 3-10x what EKF2's defaults (EKF2_ACC_NOISE 0.35,
+# EKF2_GYR_NOISE 0.015) assume; with these PX4's own position hold on SIH improves from
+# 0.24/0.32 m to 0.07/0.15 m rms (tools/px4_sih/README.md). A fresh SITL in a fresh folder is
+# thrown away after the flight, so nothing is restored.
+PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
 
 
 def cmd_demo_sitl(args) -> int:
@@ -74,6 +94,69 @@ def cmd_demo_sitl(args) -> int:
             try:
                 dst = proc.copy_to(out / "sitl")
                 log(f"SITL stopped (exit {proc.exit_code}); its folder copied to {dst}")
+            except OSError as exc:
+                print(f"offboard: warning: could not copy the SITL folder {proc.folder}: {exc}", file=sys.stderr)
+            else:
+                proc.remove_folder()
+
+
+def cmd_demo_px4_sitl(args) -> int:
+    from offboard import sitl as S
+    from offboard.cli_fly import (EXIT_FAILED, _check_bus, _load, _log, _run_flight, _usage, realtime_priorities,
+                                  zenoh_overrides)
+    from offboard.sitl_ready import PX4_TIMEOUT_S, NotReady, wait_px4_ready
+
+    if args.output not in PX4_SITL_DEMO_RATE_HZ:
+        raise _usage(f"--autopilot px4-sitl: --output {args.output} is not offered")
+    if args.backend == "mavsdk" and args.output not in ("rates", "attitude"):
+        raise _usage(f"--backend mavsdk: --output {args.output} is not offered (use rates or attitude)")
+    if args.key_file:
+        raise _usage("--autopilot px4-sitl: --key-file is not offered (the SITL has no signing key set up)")
+    try:
+        found = S.find_binary("px4", args.sitl_binary)
+    except S.SitlNotFound as exc:
+        raise _usage(str(exc)) from None
+    config = args.config or PX4_SITL_CONFIG
+    overrides = [f"controller.output={args.output}", f"controller.rate_hz={PX4_SITL_DEMO_RATE_HZ[args.output]:g}"]
+    overrides += args.overrides + zenoh_overrides(args.zenoh)
+    fcfg = _load(config, overrides)
+    _check_bus(fcfg, args.backend)
+    log = _log(args.json)
+    ctrl_prio, _ = realtime_priorities(args.realtime, log)
+    if ctrl_prio:
+        fcfg = _load(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sitl = S.Px4Sitl(S.Px4SitlConfig(found.path))
+    try:
+        try:
+            proc = sitl.start()
+        except S.SitlError as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        log(f"PX4 SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
+            f"MAVLink to {proc.url}, folder {proc.folder}")
+        rig = ", ".join(f"{k} {v:g}" for k, v in PX4_RIG_PARAMS.items())
+        log(f"setting the rig's estimator tuning for SIH's sensor noise ({rig}); waiting up to "
+            f"{PX4_TIMEOUT_S:g} s until it can arm (estimator position, pre-arm checks, STANDBY)")
+        try:
+            ready = wait_px4_ready(proc.url, PX4_TIMEOUT_S, params=PX4_RIG_PARAMS, log=log)
+        except NotReady as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        log(f"ready to arm after {ready.ready_s:.1f} s (estimator position at {_s(ready.estimator_s)}, "
+            f"pre-arm checks at {_s(ready.prearm_s)})")
+        extra = {"autopilot": "px4-sitl",
+                 "sitl": {**proc.as_dict(), "log_dir": str(out / "sitl"), "readiness": ready.as_dict()}}
+        return _run_flight(fcfg, proc.url, args.duration, str(out), args.json,
+                           f"(demo, px4-sitl, {args.output})", extra=extra, backend=args.backend)
+    finally:
+        sitl.stop()
+        proc = sitl.process
+        if proc is not None:
+            try:
+                dst = proc.copy_to(out / "sitl")
+                log(f"SITL stopped (exit {proc.exit_code}); its folder (px4.log, log/ with the ulog) copied to {dst}")
             except OSError as exc:
                 print(f"offboard: warning: could not copy the SITL folder {proc.folder}: {exc}", file=sys.stderr)
             else:
