@@ -239,14 +239,14 @@ def ardupilot_sitl_binary():
 
 @dataclass
 class SitlVehicle:
-    """A started ArduCopter SITL that can arm in GUIDED; listen on ``url`` (it sends there)."""
+    """A started SITL (ArduCopter, PX4) that can arm; listen on ``url`` (it sends there)."""
 
     url: str
     port: int
     instance: int
     folder: Path
     pid: int
-    readiness: object  # offboard.sitl_ready.Readiness
+    readiness: object  # offboard.sitl_ready.Readiness or Px4Readiness
     process: object  # offboard.sitl.SitlProcess
 
 
@@ -266,6 +266,43 @@ def ardupilot_sitl(ardupilot_sitl_binary, tmp_path):
     try:
         try:
             ready = wait_ardupilot_ready(proc.url, SITL_READY_TIMEOUT_S)
+        except NotReady as exc:
+            pytest.fail(str(exc), pytrace=False)
+        yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
+    finally:
+        sitl.stop()
+        try:
+            proc.copy_to(tmp_path / "sitl")
+        finally:
+            proc.remove_folder()
+
+
+@pytest.fixture
+def px4_sitl_binary():
+    return require_sitl_binary("px4")
+
+
+PX4_READY_TIMEOUT_S = 40.0  # a fresh PX4 SIH can arm about 6 s after start
+
+
+@pytest.fixture
+def px4_sitl(px4_sitl_binary, tmp_path):
+    """PX4 SITL (offboard.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
+    given the rig's estimator tuning (offboard.cli_sitl.PX4_RIG_PARAMS) and waited for until it
+    can arm (offboard.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
+    with the ulog) is kept under the test's tmp_path/sitl."""
+    from offboard.cli_sitl import PX4_RIG_PARAMS
+    from offboard.sitl import Px4Sitl, Px4SitlConfig, SitlError
+    from offboard.sitl_ready import NotReady, wait_px4_ready
+
+    sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
+    try:
+        proc = sitl.start()  # stopped again by start() itself when it fails
+    except SitlError as exc:
+        pytest.fail(str(exc), pytrace=False)
+    try:
+        try:
+            ready = wait_px4_ready(proc.url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS)
         except NotReady as exc:
             pytest.fail(str(exc), pytrace=False)
         yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)

@@ -1,18 +1,32 @@
-"""offboard/sitl.py with PX4's own firmware (../shared/sitl/px4): start through run.sh, a
-PX4 HEARTBEAT on 14540+N, stopped by its process group with nothing left behind. (Flying
-PX4 SITL is not tested here.)"""
+"""Against PX4's own firmware (../shared/sitl/px4, SIH physics): the harness (start through
+run.sh, a PX4 HEARTBEAT on 14540+N, stopped by its process group with nothing left behind),
+``offboard demo --autopilot px4-sitl`` from the ground with the rates output, landed, and the
+torque output refused before anything is armed.
+
+Without the binary these tests skip (one reason line); with CI=true they fail instead
+(tests/conftest.py, ``require_sitl_binary``). About 1.5 minutes in all on two cores.
+"""
 
 from __future__ import annotations
 
+import csv
+import json
+import re
+import subprocess
+import sys
 import time
 
 import pytest
 
-from conftest import MavClient, require_sitl_binary
+from conftest import REPO, MavClient, require_sitl_binary
 
 pytestmark = [pytest.mark.sitl, pytest.mark.network]
 
 MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+TORQUE_REFUSAL = re.compile(r"offboard: error: PX4 (\d+)\.(\d+)\.(\d+) does not take SET_ACTUATOR_CONTROL_TARGET "
+                            r"\(the torque output; removed in PX4 1\.14\): fly it with --output rates or "
+                            r"--output attitude")
 
 
 def test_px4_harness_starts_real_binary_and_stops_it():
@@ -34,3 +48,59 @@ def test_px4_harness_starts_real_binary_and_stops_it():
     assert not pid_alive(p.pid)
     assert (p.folder / "px4.log").is_file()
     p.remove_folder()
+
+
+def test_px4_demo_missing_binary_is_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "offboard", "demo", "--autopilot", "px4-sitl", "--sitl-binary",
+                        str(tmp_path / "nowhere" / "px4"), "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "PX4 SITL binary not found" in lines[0] and "no such file" in lines[0], p.stderr
+
+
+def test_px4_demo_from_the_ground_with_rates_lands_accepted(tmp_path):
+    from offboard.mission import PHASE_CODE, Phase
+    from offboard.sitl import pid_alive
+
+    require_sitl_binary("px4")
+    out = tmp_path / "demo"
+    p = subprocess.run([sys.executable, "-m", "offboard", "demo", "--autopilot", "px4-sitl", "--output", "rates",
+                        "--duration", "20", "--json", "--out", str(out)],
+                       capture_output=True, text=True, cwd=REPO, timeout=170)
+    assert p.returncode == 0, p.stderr[-3000:]
+    fig = json.loads(p.stdout)
+    assert fig["autopilot"] == "px4-sitl" and fig["flavour"] == "px4" and fig["output"] == "rates"
+    assert fig["accepted"] and fig["exit_reason"] == "landed", fig["exit_reason"]
+    phases = [x["phase"] for x in fig["phases"]]
+    assert phases[-5:] == ["TAKEOFF", "FLY", "LAND", "DISARM", "DONE"], phases
+    assert [m["mode"] for m in fig["mode_changes"]][:2] == ["HOLD", "OFFBOARD"]
+    assert fig["sitl"]["readiness"]["params"] == pytest.approx({"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0})
+    assert not pid_alive(fig["sitl"]["pid"])
+    # from the ground: TAKEOFF began where the vehicle stood (PX4's height estimate drifts a few
+    # tenths on the ground) and climbed more than a metre from there
+    takeoff = PHASE_CODE[Phase.TAKEOFF]
+    with open(out / "flight.csv", newline="") as f:
+        z = [float(r["pos_z"]) for r in csv.DictReader(f) if float(r["phase"]) == takeoff]
+    assert z and z[0] - min(z) > 1.0
+    console = (out / "sitl" / "px4.log").read_text(errors="replace")
+    assert "Takeoff detected" in console and "Landing detected" in console  # PX4's own land detector
+    assert list((out / "sitl" / "log").glob("*/*.ulg")), "PX4's ulog not copied"
+
+
+def test_px4_torque_output_refused_before_arming(px4_sitl, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "offboard", "fly", "--url", px4_sitl.url, "--config",
+                        "config/px4-sih.yaml", "--set", "controller.output=torque", "--duration", "5"],
+                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2, p.stderr[-2000:]
+    last = p.stderr.strip().splitlines()[-1]
+    m = TORQUE_REFUSAL.fullmatch(last)
+    assert m and tuple(map(int, m.groups()))[:2] >= (1, 14), last
+    assert "Traceback" not in p.stderr and "phase ARM" not in p.stderr
+    client = MavClient(px4_sitl.port)
+    try:
+        hb = client.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout=5.0)
+    finally:
+        client.close()
+    assert not hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+    assert "Armed by" not in (px4_sitl.folder / "px4.log").read_text(errors="replace")
