@@ -24,12 +24,14 @@
 #   attitude setpoint (with EKF2_GYR_NOISE 0.1 and EKF2_ACC_NOISE 1.0; with PX4's defaults
 #   0.24/0.32/0.10 m). The default preset's 0.05 m and 0.01 are bounds for the bundled
 #   simulator without an estimator; these are the real autopilot's, with margin.
-# Rig: the take-off from the ground is still the weak point (the mission moves towards the
-# trajectory start while the vehicle sits on SIH's ground, which lets it tilt; PX4's EKF
-# height drifts 0.2-0.5 m there once the motors spin): 2 of 10 ground starts (both towards the
-# demo's start, 5.8 m off diagonally) tilted to the 45 deg
-# clamp on the ground. Run `fly --realtime 20` on a shared machine, and give PX4
-# EKF2_GYR_NOISE 0.1 / EKF2_ACC_NOISE 1.0 (tools/px4_sih/README.md).
+# Rig: the take-off from the ground climbs straight up first and holds the vehicle level
+# with zero body rates until it has left the ground (mission.py); on this SITL it lifts off
+# 0.6-1.6 s into TAKEOFF with at most 1.1 deg of tilt on the ground (before that climb-first
+# take-off, 2 of 10 ground starts tilted to the 45 deg clamp on SIH's ground). PX4's EKF height
+# drifts up to 0.3 m on the ground before arming; the take-off starts from where the estimate
+# says the vehicle is. Run `fly --realtime 20` on a shared machine, and give PX4
+# EKF2_GYR_NOISE 0.1 / EKF2_ACC_NOISE 1.0 (tools/px4_sih/README.md; `offboard demo
+# --autopilot px4-sitl` sets both).
 extends: x500.yaml
 vehicle: vehicles/px4_sih_quad.yaml
 
