@@ -72,6 +72,10 @@ EXIT_DONE, EXIT_FAILSAFE = 0, 1
 PX4_OFFBOARD_LOSS_S = 1.0
 # after a stale stretch that long: wait for a HEARTBEAT (1 Hz) before judging the vehicle's mode
 MODE_SETTLE_S = 1.5
+# the vehicle out of OFFBOARD this long before it counts as its own switch: an error that comes
+# with the mode change (a reboot: its HEARTBEAT is sent at once, its clock step comes with the
+# next state) is ours to handle first
+LEFT_OFFBOARD_CONFIRM_S = 0.2
 
 
 class Phase(str, enum.Enum):
@@ -234,6 +238,8 @@ class Mission:
         self._last_fresh_s: Optional[float] = None  # local time of the latest fresh state
         self._lapse_end_s: Optional[float] = None  # when fresh telemetry came back after a long stale stretch
         self._autopilot_switched = False  # the vehicle left OFFBOARD by itself while we flew
+        self._seen_armed = False
+        self._left_since: Optional[float] = None  # first seen out of OFFBOARD in TAKEOFF / FLY
 
     # --- helpers ------------------------------------------------------------------------------
 
@@ -271,6 +277,7 @@ class Mission:
         if self._start_s is None:
             self._start_s = obs.now_s
             self._enter(Phase.WAIT_ESTIMATE, obs.now_s)
+        self._seen_armed = self._seen_armed or bool(obs.armed)
         if obs.fresh:
             if self._last_fresh_s is not None and obs.now_s - self._last_fresh_s >= PX4_OFFBOARD_LOSS_S:
                 self._lapse_end_s = obs.now_s
@@ -286,7 +293,11 @@ class Mission:
         if self.phase not in (Phase.WAIT_ESTIMATE,) and not obs.fresh:
             return self._fail(obs, "telemetry stale")
         if self.phase in (Phase.TAKEOFF, Phase.FLY) and self._left_offboard(obs):
-            return self._autopilot_switch(obs)
+            self._left_since = obs.now_s if self._left_since is None else self._left_since
+            if obs.now_s - self._left_since >= LEFT_OFFBOARD_CONFIRM_S:
+                return self._autopilot_switch(obs)
+        else:
+            self._left_since = None
         if obs.operator:
             self._operator(obs)
         handler = {
@@ -566,10 +577,11 @@ class Mission:
         position-hold setpoint streaming (never a silent OFFBOARD); a stale one streams
         nothing, so PX4's own offboard-loss failsafe (COM_OF_LOSS_T) also applies, and on PX4
         a long stale stretch holds every request back (see the module docstring)."""
-        fin = Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
-        if self._failsafe_done or obs.armed is False or obs.armed is None:
+        if self._failsafe_done or obs.armed is None:
             self._failsafe_done = True
-            return fin
+            return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+        if obs.armed is False:  # nothing to command; say so when it had been armed (its own failsafe landed it)
+            return self._finish_failsafe("vehicle disarmed") if self._seen_armed else self._finish_failsafe(None)
         name = (modes.land_mode if self.failsafe_mode == "land" else modes.hold_mode)(self.flavour)
         chose = self._autopilot_chose(obs.mode) if self._left_offboard(obs) else None
         if chose and self._autopilot_switched:
@@ -594,9 +606,10 @@ class Mission:
             return Action(Phase.FAILSAFE, Setpoint.TRACK, self._fs_ref, command=cmd, reason=self.reason)
         return Action(Phase.FAILSAFE, command=cmd, reason=self.reason)
 
-    def _finish_failsafe(self, what: str) -> Action:
+    def _finish_failsafe(self, what: Optional[str]) -> Action:
         self._failsafe_done = True
-        self.reason = f"{self.reason}; {what}"
+        if what:
+            self.reason = f"{self.reason}; {what}"
         return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
 
     def _held_back(self, obs: Observation) -> bool:

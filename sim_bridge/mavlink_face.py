@@ -327,6 +327,10 @@ class MavlinkFace:
     def _on_SET_ACTUATOR_CONTROL_TARGET(self, t: float, m) -> None:
         self.ap.on_actuator_target(t, m.target_system, m.target_component, m.group_mlx, list(m.controls))
 
+    def _on_MANUAL_CONTROL(self, t: float, m) -> None:
+        if self.ap.flavour == "px4":  # a pilot's input (COM_RC_IN_MODE); the sticks are not flown
+            self.ap.on_manual_control(t, m.target)
+
     def _on_REQUEST_DATA_STREAM(self, t: float, m) -> None:
         """ArduPilot: a stream group's rate for each of its messages (sim_bridge.ardupilot)."""
         if self.flavour != "ardupilot" or not self._for_us(m.target_system, m.target_component):
@@ -566,7 +570,10 @@ class MavlinkFace:
                  | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                  | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                  | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            return mav.sys_status_encode(s, s, s, 0, 16800, -1, 100, 0, 0, 0, 0, 0, 0)
+            health = s
+            if self.ap.flavour == "px4" and not self.ap.armed and self.ap.can_arm(t, self._state()):
+                health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK  # PX4: in health only, when it would arm now
+            return mav.sys_status_encode(s, s, health, 0, 16800, -1, 100, 0, 0, 0, 0, 0, 0)
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state())
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:

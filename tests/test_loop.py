@@ -466,7 +466,7 @@ def _mode_cmds(veh, after=0.0):
 def _autopilot_switches(at_s, to):
     def inject(now, m):
         if m.phase == Phase.FLY and now >= at_s and not getattr(inject, "done", False):
-            inject.done = True
+            inject.done, inject.t = True, now
             inject.veh.mode = to
         return {}
     return inject
@@ -484,7 +484,26 @@ def test_mission_vehicle_leaving_offboard_on_its_own_ends_the_flight_without_a_f
     assert acts[-1].exit_code == 1 and acts[-1].reason.startswith(
         f"the autopilot switched from {off} to {modes.long_name(flavour, mode)}; vehicle in {said}"), acts[-1].reason
     assert _mode_cmds(veh, after=8.0) == [] and veh.mode == mode
-    assert acts[-1].phase == Phase.FAILSAFE and acts[-2].phase == Phase.FLY  # at once, not one request later
+    assert acts[-1].phase == Phase.FAILSAFE and acts[-2].phase == Phase.FLY  # no request in between
+    t_switch = next(i for i, a in enumerate(acts) if a.phase == Phase.FAILSAFE) * 0.01
+    assert inject.t + 0.2 - 1e-9 <= t_switch <= inject.t + 0.22  # LEFT_OFFBOARD_CONFIRM_S: a reboot's error first
+
+
+def test_mission_a_reboot_into_hold_is_ours_to_fail_safe_not_the_autopilots_choice():
+    """The reboot's HOLD heartbeat comes a cycle before its clock step: the error wins and LAND is asked."""
+    veh = FakeVehicle()
+    st: dict = {}
+
+    def inject(now, m):
+        if m.phase == Phase.FLY and now >= 8.0:
+            veh.mode = "HOLD"
+            st.setdefault("t", now)
+            if now >= st["t"] + 0.02:
+                return {"error": "vehicle rebooted (its boot clock went back): failing safe"}
+        return {}
+
+    m, acts = run_mission(veh, duration=30.0, inject=inject)
+    assert acts[-1].reason == "vehicle rebooted (its boot clock went back): failing safe; vehicle in LAND"
 
 
 def test_mission_override_asks_for_land_over_the_autopilots_rtl():
