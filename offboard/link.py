@@ -996,7 +996,7 @@ class TelemetryAggregator:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
         text = text.split("\x00", 1)[0]
         sid, chunk = int(getattr(msg, "id", 0) or 0), int(getattr(msg, "chunk_seq", 0) or 0)
-        if sid:
+        if sid or chunk:
             for other in [k for k in self._chunks if k != sid]:  # a new text: the others are done
                 self._keep_text(rx_s, int(msg.severity), "".join(self._chunks.pop(other)))
             parts = self._chunks.setdefault(sid, [] if chunk == 0 or sid in self._chunks else ["..."])

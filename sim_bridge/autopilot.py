@@ -72,7 +72,7 @@ class Autopilot:
     BOOT_MODE = "HOLD"  # mode at power-on
     REBOOT_MODE = "HOLD"  # mode after an in-air restart (sim_bridge.vehicle.Fault "reboot")
     # the modes the bundled vehicle flies on request (TERMINATION only as a failsafe)
-    MODES: tuple[str, ...] = ("OFFBOARD", "HOLD", "LAND", "POSCTL", "ALTCTL", "STABILIZED", "RTL")
+    MODES: tuple[str, ...] = ("OFFBOARD", "HOLD", "LAND", "POSCTL", "ALTCTL", "STABILIZED", "RTL", "MISSION")
     OFFBOARD_MODES: tuple[str, ...] = ("OFFBOARD",)
     # entering one captures a position to hold (POSCTL, ALTCTL, STABILIZED: centred sticks)
     HOLD_MODES: tuple[str, ...] = ("HOLD", "POSCTL", "ALTCTL", "STABILIZED", "LAND", "RTL")
@@ -152,7 +152,9 @@ class Autopilot:
         if force:
             return None
         if self.mode in self.UNARMABLE:
-            return TEMPORARILY_REJECTED, f"Arming denied: Resolve system health failures first ({self.mode})"
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first"
+        if self.mode == "MISSION":  # the bundled vehicle has no missions
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first (No valid mission available)"
         if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
             return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first (No offboard signal)"
         if self.mode in px4.NEEDS_MANUAL_CONTROL and not self.has_manual_control(t):
@@ -186,6 +188,8 @@ class Autopilot:
             return TEMPORARILY_REJECTED, f"Switching to mode 'Offboard' is currently not possible (no setpoint for {age:.2f} s)"
         if mode in px4.NEEDS_MANUAL_CONTROL and not self.has_manual_control(t):
             return TEMPORARILY_REJECTED, f"Switching to mode '{mode}' is currently not possible (no manual control)"
+        if mode == "MISSION":
+            return TEMPORARILY_REJECTED, "Switching to mode 'Mission' is currently not possible (no mission)"
         return None
 
     def _disarmed_tick(self, st: StateIn, dt: float) -> None:
@@ -362,6 +366,8 @@ class Autopilot:
                 return DENIED, "arming denied: state estimate not valid"
             refusal = self._arm_refusal(t, force, st)
             if refusal is not None:
+                if self.flavour == "px4":  # PX4 says it (STATUSTEXT and EVENT)
+                    self._event(t, "text", refusal[1], severity=SEVERITY_CRITICAL)
                 return refusal
             self.armed = True
             self.armed_at = t

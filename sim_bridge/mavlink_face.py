@@ -60,6 +60,7 @@ except ImportError:  # pragma: no cover - older pymavlink
 
 from offboard import modes
 from offboard.geometry import q_rotate, q_conj, q_to_euler_rpy
+from sim_bridge import px4
 from sim_bridge.autopilot import (ACCEPTED, DENIED, FAILED, SEVERITY_INFO, UNSUPPORTED, ARM_FORCE_MAGIC, Event,
                                   ParamSpec, StateIn, decode_param_value, encode_param_value)
 from sim_bridge.vehicle import SimVehicle
@@ -288,7 +289,14 @@ class MavlinkFace:
         return target_system in (0, self.ap.sysid) and target_component in (0, self.ap.compid)
 
     def statustext(self, t: float, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self._send(t, self.mav.statustext_encode(severity, text[:50].encode()))
+        if self.flavour != "px4" or len(text) <= 50:
+            self._send(t, self.mav.statustext_encode(severity, text[:50].encode()))
+            return
+        # PX4 (mavlink_messages.cpp MavlinkStreamStatustext): 50-character chunks, one id per text
+        self._text_id = (getattr(self, "_text_id", 0) + 1) % 65536
+        data = text.encode()
+        for k in range(0, len(data), 50):
+            self._send(t, self.mav.statustext_encode(severity, data[k:k + 50], self._text_id, k // 50))
 
     def events(self, t: float, events: list[Event]) -> None:
         """Announce autopilot events: STATUSTEXT for transitions and the autopilot's own texts
@@ -494,6 +502,8 @@ class MavlinkFace:
     def heartbeat(self, t: float) -> None:
         ap = self.ap
         base = modes.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (modes.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+        if self.flavour == "px4":
+            base |= px4.base_mode_flags(ap.mode)
         status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
         self._send(t, self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, modes.mav_autopilot_of(self.flavour),
                                                 base, ap.custom_mode, status))

@@ -82,6 +82,21 @@ def px4_params(hover: float) -> tuple[ParamSpec, ...]:
     )
 
 
+# HEARTBEAT.base_mode flags besides CUSTOM_MODE_ENABLED and SAFETY_ARMED, per mode
+# (PX4 mavlink_messages.cpp get_mavlink_navigation_mode; a multicopter)
+_MANUAL_INPUT, _STABILIZE, _GUIDED, _AUTO = 64, 16, 8, 4  # MAV_MODE_FLAG
+BASE_MODE_FLAGS: dict[str, int] = {
+    "MANUAL": _MANUAL_INPUT | _STABILIZE, "ACRO": _MANUAL_INPUT, "RATTITUDE": _MANUAL_INPUT,
+    "STABILIZED": _MANUAL_INPUT | _STABILIZE, "ALTCTL": _MANUAL_INPUT | _STABILIZE,
+    "POSCTL": _MANUAL_INPUT | _STABILIZE, "ORBIT": _MANUAL_INPUT | _STABILIZE,  # v1.17: not GUIDED (81 seen)
+    "TERMINATION": _MANUAL_INPUT,
+}  # every AUTO mode and OFFBOARD: AUTO | STABILIZE | GUIDED (29 seen in HOLD, RTL, LAND, MISSION)
+
+
+def base_mode_flags(mode: str) -> int:
+    return BASE_MODE_FLAGS.get(mode, _AUTO | _STABILIZE | _GUIDED)
+
+
 @dataclass(frozen=True)
 class Fallback:
     mode: Optional[str]  # the mode to fly; None: disarm

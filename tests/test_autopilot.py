@@ -48,7 +48,8 @@ def test_offboard_needs_a_fresh_setpoint_in_the_air():
     ap.cmd_set_mode(0.01, "HOLD", st)
     assert ap.cmd_set_mode(1.01, "OFFBOARD", st)[0] == apm.TEMPORARILY_REJECTED  # 1.01 s old
     assert ap.cmd_set_mode(1.01, "POSCTL", st)[0] == apm.TEMPORARILY_REJECTED  # no manual control
-    assert ap.cmd_set_mode(0.0, "MISSION", st)[0] == apm.DENIED  # not a mode the bundled vehicle has
+    assert ap.cmd_set_mode(1.01, "MISSION", st)[0] == apm.TEMPORARILY_REJECTED  # no mission to fly
+    assert ap.cmd_set_mode(1.01, "ACRO", st)[0] == apm.DENIED  # not a mode the bundled vehicle has
     assert ap.cmd_set_mode(1.1, "HOLD", st)[0] == apm.ACCEPTED and ap.cmd_arm(1.1, False, False, st)[0] == 0
     ap.cmd_set_mode(1.2, "LAND", st)
     assert ap.cmd_arm(1.2, True, False, st)[0] == apm.TEMPORARILY_REJECTED  # PX4 does not arm in LAND
