@@ -48,6 +48,9 @@ EXPLAINED_PX4: dict[str, str] = {
         "PX4 reports MAV_STATE_UNINIT (0) until its pre-flight checks first pass (about 4 s after boot: the "
         "heading estimate settles), and the script discovers it within a second of its start; the bundled "
         "vehicle, whose estimate is the truth, is STANDBY (3) from its first HEARTBEAT",
+    "intervals.245.rate_class":
+        "only on a loaded machine: PX4 keeps EXTENDED_SYS_STATE at the 5 Hz asked for when it has the CPU "
+        "(5.0 Hz measured), but on two shared cores it fell to under 4.47 Hz, nearer the nominal 4 Hz",
     "unrequested.types":
         "PX4's onboard link streams about 28 message types unasked (ALTITUDE, BATTERY_STATUS, CURRENT_MODE, "
         "ESTIMATOR_STATUS, GPS_RAW_INT, HOME_POSITION, OPEN_DRONE_ID_*, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, "
