@@ -376,14 +376,14 @@ def second_vehicle(**kw) -> Outcome:
     return oc
 
 
-def reboot(at_s: float = 7.0, **kw) -> Outcome:
+def reboot(at_s: float = 10.0, **kw) -> Outcome:
     def inject(ctx: _Ctx) -> None:
         ctx.at_phase("FLY")
         ctx.watch.wait_for("phase FAILSAFE", 10.0)
         ctx.mark()  # t = 0: the controller fails safe; the reboot's HOLD heartbeat came just before
 
     oc = run("reboot", f"vehicle reboots in FLY (boot clock back to 0, mode HOLD) at vehicle t = {at_s:g} s",
-             inject=inject, vehicle_extra=("--fault", f"reboot@{at_s:g}"), duration=6.0, **kw)
+             inject=inject, vehicle_extra=("--fault", f"reboot@{at_s:g}"), duration=9.0, **kw)
     i_off = next((i for i, (_, m) in enumerate(oc.modes) if m == "OFFBOARD"), None)
     hold = next((t for t, m in oc.modes[i_off + 1:] if m == "HOLD"), None) if i_off is not None else None
     oc.extra["detect_s"] = None if hold is None else -hold
