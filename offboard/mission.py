@@ -45,19 +45,20 @@ to stream, which COMMAND_LONG to send).
 
 from __future__ import annotations
 
-import enum
 import math
-from dataclasses import dataclass, field, replace
-from typing import Mapping, Optional
+from dataclasses import replace
+from typing import Optional
 
 import numpy as np
 
 from offboard import modes
 from offboard.flight_params import MissionParams
+from offboard.mission_types import (EXIT_DONE, EXIT_FAILSAFE, MAV_LANDED_STATE_ON_GROUND,  # noqa: F401 (re-exported)
+                                    PHASE_CODE, Ack, Action, Observation, Phase, Setpoint)
 from offboard.modes import Flavour
 from offboard.geometry import yaw_of_q
 from offboard.trajectory import HoverTrajectory, Trajectory, WaypointTrajectory
-from offboard.types import Reference, VehicleState
+from offboard.types import Reference
 
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
@@ -65,9 +66,6 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_IN_PROGRESS = 5
-MAV_LANDED_STATE_ON_GROUND = 1  # EXTENDED_SYS_STATE.landed_state
-
-EXIT_DONE, EXIT_FAILSAFE = 0, 1
 # PX4's COM_OF_LOSS_T default: this long without setpoints, PX4 runs its own offboard-loss failsafe
 PX4_OFFBOARD_LOSS_S = 1.0
 # after a stale stretch that long: wait for a HEARTBEAT (1 Hz) before judging the vehicle's mode
@@ -76,71 +74,6 @@ MODE_SETTLE_S = 1.5
 # with the mode change (a reboot: its HEARTBEAT is sent at once, its clock step comes with the
 # next state) is ours to handle first
 LEFT_OFFBOARD_CONFIRM_S = 0.2
-
-
-class Phase(str, enum.Enum):
-    WAIT_ESTIMATE = "WAIT_ESTIMATE"
-    STREAM_WARMUP = "STREAM_WARMUP"
-    ARM = "ARM"
-    SWITCH_MODE = "SWITCH_MODE"
-    TAKEOFF = "TAKEOFF"
-    FLY = "FLY"
-    HOLD = "HOLD"
-    LAND = "LAND"
-    DISARM = "DISARM"
-    DONE = "DONE"
-    FAILSAFE = "FAILSAFE"
-
-
-PHASE_CODE = {p: i for i, p in enumerate(Phase)}  # for the CSV
-
-
-class Setpoint(str, enum.Enum):
-    NONE = "none"  # stream nothing
-    IDLE = "idle"  # on the ground: zero rates, idle thrust, level attitude
-    TRACK = "track"  # the controller's output for ``Action.reference``
-
-
-@dataclass(frozen=True)
-class Ack:
-    rx_s: float
-    result: int
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the runner knows at one cycle (local clock ``now_s``; vehicle clock in ``state``)."""
-
-    now_s: float
-    state: Optional[VehicleState] = None  # latest full estimate, None until one exists
-    fresh: bool = False  # the state is not stale
-    armed: Optional[bool] = None  # None until a HEARTBEAT
-    mode: Optional[str] = None
-    landed_state: Optional[int] = None  # None when EXTENDED_SYS_STATE never came
-    acks: Mapping[int, Ack] = field(default_factory=dict)  # latest COMMAND_ACK per command
-    interrupt: Optional[str] = None  # e.g. "interrupted (SIGINT)"
-    error: Optional[str] = None  # a guard's reason (stale, fence, NaN, ...)
-    texts: tuple[tuple[float, str], ...] = ()  # recent STATUSTEXTs (local rx time, text), oldest first
-    missing: str = ""  # while there is no state: what has not arrived
-    operator: Optional[str] = None  # an operator's request (offboard.bus): "hold", "land" or "arm"
-
-    def on_ground(self) -> bool:
-        if self.landed_state is not None and self.landed_state != 0:
-            return self.landed_state == MAV_LANDED_STATE_ON_GROUND
-        return not bool(self.armed)
-
-
-@dataclass(frozen=True)
-class Action:
-    phase: Phase
-    setpoint: Setpoint = Setpoint.NONE
-    reference: Optional[Reference] = None
-    command: Optional[tuple[int, tuple[float, ...]]] = None  # COMMAND_LONG to send now
-    finished: bool = False
-    exit_code: int = EXIT_DONE
-    reason: str = ""
-    traj_t_s: Optional[float] = None  # trajectory clock (vehicle s since FLY began)
-    ground_hold: bool = False  # TAKEOFF before lift-off: level, zero rates, adaptation held
 
 
 class TakeoffPath(Trajectory):

@@ -65,7 +65,7 @@ CRC_EXTRA: dict[int, int] = {EVENT_MSG_ID: 160, CURRENT_EVENT_SEQUENCE_MSG_ID: 1
 EVENT_PAYLOAD_LEN = 53
 CURRENT_EVENT_SEQUENCE_LEN = 3
 ARGUMENTS_LEN = 40
-FIRST_SEQUENCE = 65527  # PX4 starts its event sequence here (it wraps at 65535 soon after boot)
+FIRST_SEQUENCE = 65526  # the first event's sequence seen from the SITL after boot (it wraps soon)
 
 LOG_LEVELS = ("emergency", "alert", "critical", "error", "warning", "notice", "info", "debug", "protocol",
               "disabled")
