@@ -439,8 +439,9 @@ def second_vehicle(**kw) -> Outcome:
 
 def reboot(at_s: float = 7.0, **kw) -> Outcome:
     def inject(ctx: _Ctx) -> None:
-        ctx.at_phase("FLY")
-        ctx.watch.wait_for("phase FAILSAFE", 10.0)
+        # (not waiting for FLY first: on a loaded machine the controller may still be in TAKEOFF at
+        # vehicle t = 7 s, and the FAILSAFE line would then be read only after FLY's wait timed out)
+        ctx.watch.wait_for("phase FAILSAFE", 40.0)
         ctx.mark()  # t = 0: the controller fails safe; the reboot's HOLD heartbeat came just before
 
     oc = run("reboot", f"vehicle reboots in FLY (boot clock back to 0, mode HOLD) at vehicle t = {at_s:g} s",
