@@ -162,8 +162,9 @@ def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
         outcomes = list(ex.map(one, F.MISSION_PHASES))
     for phase, oc in zip(F.MISSION_PHASES, outcomes):
         _allowed(oc)
-        if phase in ("LAND", "DISARM") and not oc.fig:
-            # the signal came as the flight ended: past the loop, Ctrl-C just stops the program
+        if phase in ("LAND", "DISARM") and (not oc.fig or (oc.controller_rc == 0 and oc.exit_reason == "landed")):
+            # the signal came as the flight ended (DISARM lasts one HEARTBEAT or less): past the
+            # loop, Ctrl-C just stops the program, or it came after the result was out
             assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
             continue
         assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)
