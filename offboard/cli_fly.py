@@ -235,17 +235,27 @@ def stop_vehicle(proc: subprocess.Popen) -> None:
             f.close()
 
 
-def realtime_priorities(choice: str, log) -> tuple[int, int]:
+def realtime_priorities(choice: str, log, processes: int = 2) -> tuple[int, int]:
     """``--realtime auto|off|PRIO`` of demo and fleet -> (controller, vehicle) SCHED_FIFO priorities.
 
     ``auto`` (their default) asks for real time where this process may have it and says so
-    where it may not; ``PRIO`` asks for it (vehicle at PRIO - 10, at least 1) and fails with
-    one line if not permitted; ``off``: normal scheduling."""
+    where it may not, and only when each of the ``processes`` real-time loops can have a CPU
+    of its own: beyond that the kernel's real-time throttling (``sched_rt_runtime_us``, 95 %
+    of each CPU) stops them all at once, for tens to hundreds of milliseconds (three vehicles
+    and three controllers on two CPUs: stalls of 0.45-0.6 s, telemetry stale in 3 of 4
+    fleets; with normal scheduling 6-20 missed deadlines of 2800 and all landed).
+    ``PRIO`` asks for it (vehicle at PRIO - 10, at least 1) and fails with one line if not
+    permitted; ``off``: normal scheduling."""
     from offboard import rt
 
     if choice == "off":
         return 0, 0
     if choice == "auto":
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if processes > cpus:
+            log(f"note: normal scheduling: {processes} real-time loops would share {cpus} CPUs, and the "
+                "kernel's real-time throttling would stall them all (--realtime PRIO insists)")
+            return 0, 0
         if rt.permitted(rt.AUTO_CONTROLLER_PRIORITY):
             return rt.AUTO_CONTROLLER_PRIORITY, rt.AUTO_VEHICLE_PRIORITY
         log("note: real-time scheduling not permitted here (needs root, CAP_SYS_NICE or an rtprio limit); "

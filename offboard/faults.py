@@ -9,8 +9,13 @@ mode, on the ground); mode changes as the controller would see them come from a 
 relay that decodes the vehicle's HEARTBEATs with their wall-clock arrival time, before any
 impairment (so they are seen even while the link is cut).
 
-Allowed end states (issue 7): hovering under control, HOLD, LAND, or landed and disarmed
-(never armed counts as disarmed).
+Allowed end states: a safe end mode of :func:`offboard.modes.safe_end_modes` (the bundled
+PX4: HOLD, LAND, RTL: the vehicle's own failsafe after an offboard loss is PX4's, AUTO.RTL),
+or landed and disarmed (never armed counts as disarmed).
+
+The link-loss scenarios (:data:`LINK_SCENARIOS`) also run against PX4's own firmware:
+``offboard faults --px4-sitl`` (:mod:`offboard.faults_px4`); the vehicle then is a fresh PX4
+SITL per scenario and its end state comes from its HEARTBEATs and EXTENDED_SYS_STATE.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from offboard import modes
+
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
 # a short flight: 1 m hover above the start point, judged after 1 s
@@ -37,9 +44,7 @@ SHORT = ("--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,
          "--set", "mission.takeoff_time_min_s=2", "--set", "mission.takeoff_settle_s=0.5")
 COM_OF_LOSS_T = 1.0
 HEARTBEAT_S = 1.0
-ALLOWED_END = ("HOLD", "LAND", "disarmed")
-PX4_MODES = {6 << 16: "OFFBOARD", (4 << 16) | (3 << 24): "HOLD", (4 << 16) | (6 << 24): "LAND", 3 << 16: "POSCTL",
-             (4 << 16) | (2 << 24): "TAKEOFF"}
+ALLOWED_END = (*modes.safe_end_modes("px4"), "disarmed")
 MISSION_PHASES = ("WAIT_ESTIMATE", "STREAM_WARMUP", "ARM", "SWITCH_MODE", "TAKEOFF", "FLY", "LAND", "DISARM")
 
 
@@ -66,11 +71,11 @@ class Outcome:
     def end_state(self) -> str:
         if self.end_armed is False:
             return "disarmed"
-        return self.end_mode
+        return modes.long_name("px4", self.end_mode) if self.end_mode == "RTL" else self.end_mode
 
     @property
     def allowed(self) -> bool:
-        return self.end_state in ALLOWED_END
+        return self.end_armed is False or self.end_mode in ALLOWED_END
 
     def first_mode_after_fault(self, mode: str) -> Optional[float]:
         return next((t for t, m in self.modes if t >= 0.0 and m == mode), None)
@@ -141,8 +146,9 @@ def _start_vehicle(procs: _Procs, url_port: int, log_dir: Path, extra: tuple = (
     raise RuntimeError("vehicle not READY")
 
 
-def _start_controller(procs: _Procs, port: int, out: Path, sets: tuple = (), duration: float = 3.0) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "offboard", "fly", "--url", f"udpin://127.0.0.1:{port}", "--config", CONFIG,
+def _start_controller(procs: _Procs, port: int, out: Path, sets: tuple = (), duration: float = 3.0,
+                      config: str = CONFIG) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "offboard", "fly", "--url", f"udpin://127.0.0.1:{port}", "--config", config,
            *SHORT, *sets, "--duration", str(duration), "--json", "--out", str(out)]
     return procs.add(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                                       env={**os.environ, "PYTHONUNBUFFERED": "1"}))
@@ -195,44 +201,93 @@ class _StderrWatch:
 
 
 class _HeartbeatTap:
-    """Decodes the vehicle's HEARTBEATs off the relay's up direction (before impairments)."""
+    """Decodes the vehicle's HEARTBEATs (and EXTENDED_SYS_STATE) off the relay's up direction,
+    before impairments: mode changes with their wall-clock arrival, the latest armed state,
+    mode and landed state."""
 
     def __init__(self) -> None:
         from offboard import link as L
         self.codec = L.Codec(254, 191)
         self.seen: list[tuple[float, str]] = []
+        self.armed: Optional[bool] = None
+        self.mode = ""
+        self.landed_state: Optional[int] = None
 
     def __call__(self, direction: str, data: bytes) -> None:
         if direction != "up":
             return
         for m in self.codec.parse(data):
-            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
-                mode = PX4_MODES.get(int(m.custom_mode), str(m.custom_mode))
+            if m.get_srcComponent() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                mode = modes.mode_name("px4", int(m.custom_mode))
+                self.armed, self.mode = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED), mode
                 if not self.seen or self.seen[-1][1] != mode:
                     self.seen.append((time.monotonic(), mode))
+            elif m.get_type() == "EXTENDED_SYS_STATE":
+                self.landed_state = int(m.landed_state)
+
+
+class BundledVehicle:
+    """The bundled PX4 flavour as a subprocess sending to the relay; its end state from its
+    own ``vehicle.jsonl``."""
+
+    config = CONFIG
+    controller_sets: tuple = ()
+    label = "bundled PX4"
+
+    def __init__(self, extra: tuple = ()) -> None:
+        self.extra = tuple(extra)
+
+    def prepare(self, work: Path, procs: "_Procs") -> int:
+        """Before the relay exists: the port the relay should listen on (0: any)."""
+        return 0
+
+    def start(self, relay_port: int, work: Path, procs: "_Procs") -> None:
+        _start_vehicle(procs, relay_port, work / "vehicle", self.extra)
+
+    def stop(self) -> None:
+        pass
+
+    def end(self, oc: "Outcome", work: Path, tap: _HeartbeatTap) -> None:
+        rows = _jsonl(work / "vehicle" / "vehicle.jsonl")
+        truth = [r for r in rows if r["type"] == "truth"]
+        if truth:
+            oc.end_armed, oc.end_mode, oc.end_on_ground = truth[-1]["armed"], truth[-1]["mode"], truth[-1]["on_ground"]
+        oc.vehicle_modes = [(r["t"], r["data"]["new"], r["data"].get("reason", "")) for r in rows
+                            if r["type"] == "event" and r["kind"] == "mode"]
+        oc.vehicle_end = next((r for r in rows if r["type"] == "end"), {})
+        oc.extra["vehicle_fault_t"] = [r["t"] for r in rows if r["type"] == "event" and r["kind"] in ("fault", "reboot")]
 
 
 def run(name: str, fault: str, *, inject: Callable[["_Ctx"], None], sets: tuple = (), duration: float = 3.0,
         vehicle_extra: tuple = (), settle_after_s: float = 1.5, imp=None, mutate=None, workdir: Optional[Path] = None,
-        timeout_s: float = 45.0) -> Outcome:
-    """One scenario. ``inject(ctx)`` runs in this thread while the controller flies."""
+        timeout_s: float = 45.0, vehicle=None) -> Outcome:
+    """One scenario. ``inject(ctx)`` runs in this thread while the controller flies.
+    ``vehicle``: a :class:`BundledVehicle` (the default, with ``vehicle_extra``) or an
+    ``offboard.faults_px4.Px4SitlVehicle``."""
     from offboard.relay import Impairment, Relay
 
     t_start = time.monotonic()
+    backend = vehicle if vehicle is not None else BundledVehicle(vehicle_extra)
     work = Path(workdir or tempfile.mkdtemp(prefix=f"fault-{name}-"))
     work.mkdir(parents=True, exist_ok=True)
     procs = _Procs()
     ctrl_port = _free_port()
-    relay = Relay(("127.0.0.1", 0), ("127.0.0.1", ctrl_port), imp or Impairment(), seed=1, mutate=mutate)
     tap = _HeartbeatTap()
-    relay.taps.append(tap)
-    relay.start()
     oc = Outcome(name, fault)
     oc.extra["work"] = str(work)
+    oc.extra["vehicle"] = backend.label
+    relay = None
     try:
-        vproc, vinfo = _start_vehicle(procs, relay.listen_addr[1], work / "vehicle", vehicle_extra)
-        cproc = _start_controller(procs, ctrl_port, work / "fly", sets, duration)
-        ctx = _Ctx(relay, _StderrWatch(cproc), cproc, vproc, procs, work, ctrl_port, oc)
+        listen = backend.prepare(work, procs)
+        relay = Relay(("127.0.0.1", listen), ("127.0.0.1", ctrl_port), imp or Impairment(), seed=1, mutate=mutate)
+        relay.taps.append(tap)
+        relay.start()
+        backend.start(relay.listen_addr[1], work, procs)
+        cproc = _start_controller(procs, ctrl_port, work / "fly", backend.controller_sets + tuple(sets), duration,
+                                  backend.config)
+        ctx = _Ctx(relay, _StderrWatch(cproc), cproc, None, procs, work, ctrl_port, oc)
         inject(ctx)
         rc, out = ctx.watch.finish(timeout_s)
         oc.controller_rc = rc
@@ -243,19 +298,14 @@ def run(name: str, fault: str, *, inject: Callable[["_Ctx"], None], sets: tuple 
         oc.exit_reason = oc.fig.get("exit_reason", "".join(ctx.watch.lines[-1:]).strip())
         time.sleep(settle_after_s)  # what the vehicle does once the controller is gone
     finally:
-        relay.stop()
+        if relay is not None:
+            relay.stop()
         procs.stop_all()
-    rows = _jsonl(work / "vehicle" / "vehicle.jsonl")
-    truth = [r for r in rows if r["type"] == "truth"]
-    if truth:
-        oc.end_armed, oc.end_mode, oc.end_on_ground = truth[-1]["armed"], truth[-1]["mode"], truth[-1]["on_ground"]
-    oc.vehicle_modes = [(r["t"], r["data"]["new"], r["data"].get("reason", "")) for r in rows
-                        if r["type"] == "event" and r["kind"] == "mode"]
-    oc.vehicle_end = next((r for r in rows if r["type"] == "end"), {})
-    oc.extra["vehicle_fault_t"] = [r["t"] for r in rows if r["type"] == "event" and r["kind"] in ("fault", "reboot")]
+        backend.end(oc, work, tap)
+        backend.stop()
     t0 = oc.t_fault if oc.t_fault is not None else t_start
     oc.modes = [(round(t - t0, 3), m) for t, m in tap.seen]
-    oc.relay = relay.counters()
+    oc.relay = relay.counters() if relay is not None else {}
     oc.wall_s = time.monotonic() - t_start
     return oc
 
@@ -265,7 +315,7 @@ class _Ctx:
     relay: object
     watch: _StderrWatch
     cproc: subprocess.Popen
-    vproc: subprocess.Popen
+    vproc: Optional[subprocess.Popen]
     procs: _Procs
     work: Path
     ctrl_port: int
@@ -292,6 +342,17 @@ def cut(seconds: float, stale_after_s: Optional[float] = None, **kw) -> Outcome:
     return run(f"cut_{seconds:g}s", f"link cut for {seconds:g} s in FLY" +
                (f" (safety.stale_after_s={stale_after_s:g})" if stale_after_s else ""),
                inject=inject, sets=sets, duration=3.0, settle_after_s=max(1.5, seconds - 2.0), **kw)
+
+
+def setpoint_cut(seconds: float = 5.0, **kw) -> Outcome:
+    """Only the controller's direction cut (setpoints and commands lost, telemetry flows):
+    the vehicle's own offboard-loss failsafe runs while the controller watches."""
+    def inject(ctx: _Ctx) -> None:
+        ctx.at_phase("FLY", 0.5)
+        ctx.mark()
+        ctx.relay.down.cut(ctx.relay.clock(), seconds)
+    return run(f"setpoints_cut_{seconds:g}s", f"controller -> vehicle cut for {seconds:g} s in FLY (telemetry flows)",
+               inject=inject, duration=6.0, settle_after_s=max(1.5, seconds - 2.0), **kw)
 
 
 def lossy(drop: float = 0.3, dup: float = 0.1, reorder: float = 0.1, **kw) -> Outcome:
@@ -378,8 +439,9 @@ def second_vehicle(**kw) -> Outcome:
 
 def reboot(at_s: float = 10.0, **kw) -> Outcome:
     def inject(ctx: _Ctx) -> None:
-        ctx.at_phase("FLY")
-        ctx.watch.wait_for("phase FAILSAFE", 10.0)
+        # (not waiting for FLY first: on a loaded machine the controller may still be in TAKEOFF at
+        # vehicle t = 7 s, and the FAILSAFE line would then be read only after FLY's wait timed out)
+        ctx.watch.wait_for("phase FAILSAFE", 40.0)
         ctx.mark()  # t = 0: the controller fails safe; the reboot's HOLD heartbeat came just before
 
     oc = run("reboot", f"vehicle reboots in FLY (boot clock back to 0, mode HOLD) at vehicle t = {at_s:g} s",
@@ -415,11 +477,16 @@ def sigint_at(phase: str, **kw) -> Outcome:
     return oc
 
 
+# the link-loss scenarios: those that also run against the real PX4 (offboard.faults_px4)
+LINK_SCENARIOS: dict[str, Callable[..., Outcome]] = {
+    "cut_0.5s": lambda **kw: cut(0.5, stale_after_s=0.8, **kw),
+    "cut_0.5s_default": lambda **kw: cut(0.5, **kw),
+    "cut_5s": lambda **kw: cut(5.0, **kw),
+    "setpoints_cut_5s": lambda **kw: setpoint_cut(5.0, **kw),
+    "loss_30": lambda **kw: lossy(**kw),
+}
 SCENARIOS: dict[str, Callable[[], Outcome]] = {
-    "cut_0.5s": lambda: cut(0.5, stale_after_s=0.8),
-    "cut_0.5s_default": lambda: cut(0.5),
-    "cut_5s": lambda: cut(5.0),
-    "loss_30": lossy,
+    **{k: (lambda f=f: f()) for k, f in LINK_SCENARIOS.items()},
     "telemetry_corrupt": corrupt_telemetry,
     "second_vehicle": second_vehicle,
     "reboot": reboot,
@@ -463,15 +530,35 @@ TABLE_HEAD = ("| fault | controller exit | controller's reason | vehicle end sta
 
 
 def main_faults(args) -> int:
-    names = args.only or list(SCENARIOS)
-    unknown = [n for n in names if n not in SCENARIOS]
+    from offboard.cli import UsageError
+
+    table = LINK_SCENARIOS if args.px4_sitl else SCENARIOS
+    names = args.only or list(table)
+    unknown = [n for n in names if n not in table]
     if unknown:
-        from offboard.cli import UsageError
-        raise UsageError(f"--only {unknown[0]!r}: unknown scenario (have {', '.join(SCENARIOS)})")
+        what = "link scenario (--px4-sitl runs those only)" if args.px4_sitl else "scenario"
+        raise UsageError(f"--only {unknown[0]!r}: unknown {what} (have {', '.join(table)})")
+    if args.px4_param and not args.px4_sitl:
+        raise UsageError("--px4-param: with --px4-sitl only")
     rows = []
     bad = 0
+    if args.px4_sitl:
+        from offboard import faults_px4
+        from offboard.sitl import SitlError, SitlNotFound
+
+        try:
+            params = faults_px4.parse_params(args.px4_param)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     for n in names:
-        oc = SCENARIOS[n]()
+        if args.px4_sitl:
+            try:
+                oc = table[n](vehicle=faults_px4.Px4SitlVehicle(args.sitl_binary, params), timeout_s=90.0)
+            except (SitlError, faults_px4.Px4NotReady) as exc:
+                print(f"faults: {n}: {exc}", file=sys.stderr, flush=True)
+                return 2 if isinstance(exc, SitlNotFound) else 1
+        else:
+            oc = table[n]()
         bad += not oc.allowed
         rows.append(row(oc))
         print(f"faults: {n}: {oc.end_state} in {oc.wall_s:.1f} s", file=sys.stderr, flush=True)
@@ -485,4 +572,9 @@ def add_subcommand(sub) -> None:
     f = sub.add_parser("faults", help="run the fault scenarios over UDP (vehicle + controller + lossy relay)")
     f.add_argument("--table", action="store_true", help="print the Markdown table of outcomes")
     f.add_argument("--only", action="append", default=[], metavar="NAME", help="run only this scenario (repeatable)")
+    f.add_argument("--px4-sitl", action="store_true",
+                   help="the link-loss scenarios against PX4's own SITL (../shared/sitl/px4), a fresh one each")
+    f.add_argument("--sitl-binary", default=None, metavar="PATH", help="with --px4-sitl: PX4's bin/px4")
+    f.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --px4-sitl: a PX4 parameter set before the flight (repeatable), e.g. COM_OBL_RC_ACT=4")
     f.set_defaults(func=main_faults)

@@ -81,7 +81,7 @@ def cmd_fleet(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     log = (lambda s: None) if args.json else (lambda s: print(f"fleet: {s}", file=sys.stderr, flush=True))
-    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log, processes=2 * args.vehicles)
     try:
         router = open_router([endpoint])
     except BusError as exc:

@@ -52,6 +52,11 @@ class MissionParams:
     disable_angle_boost: bool = True
     # put back what the flight changed on the vehicle (parameters, message intervals) when it ends
     restore_on_exit: bool = True
+    # the vehicle's own failsafe (PX4's offboard loss -> RTL, ArduCopter's GCS or battery
+    # failsafe ...): "accept" ends the flight in the mode the autopilot chose when it is one
+    # of offboard.modes.safe_end_modes (RTL, LAND, HOLD ...) or a pilot mode, and commands
+    # nothing over it; "override" asks for safety.failsafe_mode all the same
+    autopilot_failsafe: Literal["accept", "override"] = "accept"
 
 
 @dataclass(frozen=True)

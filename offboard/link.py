@@ -36,6 +36,7 @@ from typing import Any, Callable, Literal, Optional, Sequence, Union
 import numpy as np
 
 from offboard import modes
+from offboard import px4_events
 from offboard.geometry import q_from_euler_rpy, q_rotate
 from offboard.modes import Flavour
 from offboard.signing import signing_timestamp
@@ -411,15 +412,60 @@ class Codec:
         return self._sink.take()
 
     def parse(self, data: bytes) -> list[Any]:
-        """Messages completed by ``data`` (possibly none; partial frames are kept)."""
+        """Messages completed by ``data`` (possibly none; partial frames are kept). PX4's
+        EVENT / CURRENT_EVENT_SEQUENCE (``UNKNOWN_410`` / ``UNKNOWN_411`` to pymavlink
+        2.4.50) come out checked as :meth:`_unknown_frame_ok` says."""
         out: list[Any] = []
         msgs = self._rx.parse_buffer(data) or []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
+            if m.get_type() == "BAD_DATA" or (isinstance(m, _mavlink.MAVLink_unknown)
+                                              and not self._unknown_frame_ok(m)):
                 self.bad_data += 1
             else:
                 out.append(m)
         return out
+
+    def _unknown_frame_ok(self, m: Any) -> bool:
+        """pymavlink checks neither the CRC nor the signature of a message its dialect does
+        not have, and leaves its header (source system/component) empty. For the ids whose
+        CRC extra :mod:`offboard.px4_events` knows (410..413): CRC checked, the signature too
+        when signing is on (an unsigned frame then counts as pymavlink counts it), the header
+        restored and the payload kept as ``m.payload``. Other unknown ids pass as they are
+        (nothing reads them)."""
+        buf = bytes(m.data)
+        if len(buf) < 12 or buf[0] != 0xFD:
+            return True
+        mlen, incompat, compat, seq, sysid, compid = buf[1], buf[2], buf[3], buf[4], buf[5], buf[6]
+        msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+        extra = px4_events.CRC_EXTRA.get(msgid)
+        if extra is None:
+            return True
+        signed = bool(incompat & _mavlink.MAVLINK_IFLAG_SIGNED)
+        end = 10 + mlen
+        if len(buf) != end + 2 + (_mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0):
+            return False
+        crc = _mavlink.x25crc(buf[1:end])
+        crc.accumulate(bytes([extra]))
+        if crc.crc != struct.unpack_from("<H", buf, end)[0]:
+            return False
+        sg = self._rx.signing
+        if sg.secret_key is not None:
+            ok = signed and self._rx.check_signature(bytearray(buf), sysid, compid)
+            if signed:
+                if ok:
+                    sg.goodsig_count += 1
+                else:
+                    sg.badsig_count += 1
+            if not ok:
+                allow = sg.allow_unsigned_callback is not None and sg.allow_unsigned_callback(self._rx, msgid)
+                if allow:
+                    sg.unsigned_count += 1
+                else:
+                    sg.reject_count += 1
+                    return False
+        m._header = _mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)  # noqa: SLF001
+        m.payload = buf[10:end]
+        return True
 
     # --- setpoints ---------------------------------------------------------------------------
 
@@ -656,9 +702,12 @@ class AckSample:
 
 @dataclass(frozen=True)
 class StatusText:
+    """A STATUSTEXT, or a PX4 EVENT rendered as text (``offboard.px4_events``)."""
+
     rx_s: float
     severity: int  # MAV_SEVERITY: 0 emergency .. 7 debug
     text: str
+    event: str = ""  # for an EVENT: its name in PX4's metadata ("?" when not there)
 
 
 def ack_is_for(target: tuple[int, int], own: tuple[int, int]) -> bool:
@@ -696,15 +745,25 @@ class TelemetryAggregator:
     as it is, consistently with its quaternion); its velocity (``child_frame_id``) either in
     that same frame or in MAV_FRAME_BODY_FRD (12, what PX4 sends), then rotated by q.
 
+    PX4's EVENTs (410) land in ``statustexts`` too, rendered with PX4's event metadata
+    (``event_metadata``; by default the one :func:`offboard.px4_events.default_metadata`
+    finds, read at the first PX4 HEARTBEAT, before any flight loop runs), with the
+    severity of their external log level; without metadata the text names the event's id.
+    The health and arming reports' summary events are counted but not kept as text, and
+    an EVENT addressed to another system is ignored.
+
     Until :meth:`set_target` is called every message counts as ``wrong_source``.
     """
 
     def __init__(self, target: Optional[tuple[int, int]] = None, *, own_sysid: int = DEFAULT_SYSID,
-                 own_compid: int = DEFAULT_COMPID, fallback_after_s: float = 0.5) -> None:
+                 own_compid: int = DEFAULT_COMPID, fallback_after_s: float = 0.5,
+                 event_metadata: Optional[px4_events.EventMetadata] = None, load_event_metadata: bool = True) -> None:
         self._target = target
         self._own = (own_sysid, own_compid)
         self._fallback_after_s = float(fallback_after_s)
         self._counters = TelemetryCounters()
+        self.event_metadata = event_metadata
+        self._load_metadata = load_event_metadata and event_metadata is None
         self._clear()
 
     def _clear(self) -> None:
@@ -716,6 +775,9 @@ class TelemetryAggregator:
         self.acks: dict[int, AckSample] = {}
         self.statustexts: list[StatusText] = []
         self._last_t: dict[str, float] = {}
+        self._event_stream: Optional[px4_events.EventStream] = None
+        self._tab_texts = 0  # STATUSTEXTs marked as sent as an EVENT too, not yet matched
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id -> chunks so far
 
     # --- configuration and read-out ---------------------------------------------------------
 
@@ -733,6 +795,11 @@ class TelemetryAggregator:
     def counters(self) -> TelemetryCounters:
         """A snapshot of the counters."""
         return replace(self._counters)
+
+    @property
+    def event_counters(self) -> dict:
+        """PX4 EVENTs since the last reset: taken, duplicates dropped, missed (sequence gaps)."""
+        return {} if self._event_stream is None else self._event_stream.log.counters()
 
     @property
     def flavour(self) -> Optional[Flavour]:
@@ -894,6 +961,8 @@ class TelemetryAggregator:
             custom_mode=int(msg.custom_mode), mode=modes.mode_name(flavour, msg.custom_mode),
             system_status=int(msg.system_status), mav_type=int(msg.type))
         old, self.heartbeat = self.heartbeat, hb
+        if flavour == "px4":
+            self._events()
         return old is None or replace(old, rx_s=rx_s) != hb
 
     def _on_extended_sys_state(self, msg: Any, rx_s: float) -> bool:
@@ -920,11 +989,80 @@ class TelemetryAggregator:
         return None
 
     def _on_statustext(self, msg: Any, rx_s: float) -> bool:
+        """A STATUSTEXT; one in chunks (``id`` not 0, 50 characters each but the last) is
+        kept once whole. PX4 ends a text it also sends as an EVENT with a tab: that one is
+        left to the EVENT when the events are rendered from metadata."""
         self._counters.accepted += 1
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
-        self.statustexts.append(StatusText(rx_s, int(msg.severity), _one_line(text.rstrip("\x00"))))
+        text = text.split("\x00", 1)[0]
+        sid, chunk = int(getattr(msg, "id", 0) or 0), int(getattr(msg, "chunk_seq", 0) or 0)
+        if sid or chunk:
+            for other in [k for k in self._chunks if k != sid]:  # a new text: the others are done
+                self._keep_text(rx_s, int(msg.severity), "".join(self._chunks.pop(other)))
+            parts = self._chunks.setdefault(sid, [] if chunk == 0 or sid in self._chunks else ["..."])
+            if chunk == 0:
+                parts.clear()
+            parts.append(text)
+            if len(text) >= 50:
+                return False  # more to come
+            text = "".join(self._chunks.pop(sid))
+        return self._keep_text(rx_s, int(msg.severity), text)
+
+    def _keep_text(self, rx_s: float, severity: int, text: str) -> bool:
+        if text.endswith("\t"):
+            if self.flavour == "px4" and self._events().metadata is not None:
+                return False
+            self._tab_texts = min(self._tab_texts + 1, 8)
+        self.statustexts.append(StatusText(rx_s, severity, _one_line(text.rstrip())))
         del self.statustexts[:-STATUSTEXT_KEPT]
         return True
+
+    def _events(self) -> px4_events.EventStream:
+        if self._load_metadata:
+            self._load_metadata = False
+            self.event_metadata = px4_events.default_metadata()
+        if self._event_stream is None or self._event_stream.metadata is not self.event_metadata:
+            self._event_stream = px4_events.EventStream(self.event_metadata)
+        return self._event_stream
+
+    def _on_event(self, msg: Any, rx_s: float) -> bool:
+        try:
+            if msg.get_type() == "EVENT":  # a pymavlink whose dialect has it
+                ev = px4_events.Event(int(msg.id), int(msg.event_time_boot_ms), int(msg.sequence),
+                                      int(msg.destination_component), int(msg.destination_system),
+                                      int(msg.log_levels), bytes(bytearray(msg.arguments)))
+            else:  # UNKNOWN_410: Codec._unknown_frame_ok kept its payload
+                ev = px4_events.parse_event(getattr(msg, "payload"))
+        except (px4_events.EventError, AttributeError, TypeError, ValueError):
+            self._counters.unused += 1
+            return False
+        if not ev.for_system(*self._own):
+            self._counters.not_for_us += 1
+            return False
+        stream = self._events()
+        r = stream.take(ev, None if self.heartbeat is None else self.heartbeat.custom_mode)
+        if r is None:
+            return False  # a duplicate
+        self._counters.accepted += 1
+        if r.hidden:
+            return False
+        if not r.known and self._tab_texts > 0:  # its words came as a STATUSTEXT marked with a tab
+            self._tab_texts -= 1
+            return False
+        self.statustexts.append(StatusText(rx_s, r.severity, _one_line(r.text), r.name or "?"))
+        del self.statustexts[:-STATUSTEXT_KEPT]
+        return True
+
+    def _on_current_event_sequence(self, msg: Any, rx_s: float) -> bool:
+        try:
+            seq, flags = ((int(msg.sequence), int(msg.flags)) if msg.get_type() == "CURRENT_EVENT_SEQUENCE"
+                          else px4_events.parse_current_sequence(getattr(msg, "payload")))
+        except (px4_events.EventError, AttributeError, TypeError, ValueError):
+            self._counters.unused += 1
+            return False
+        self._counters.accepted += 1
+        self._events().log.current_sequence(seq, flags)
+        return False
 
     def _on_command_ack(self, msg: Any, rx_s: float) -> bool:
         target = (msg.target_system, msg.target_component)
@@ -947,6 +1085,10 @@ class TelemetryAggregator:
         "SYS_STATUS": _on_sys_status,
         "COMMAND_ACK": _on_command_ack,
         "STATUSTEXT": _on_statustext,
+        "EVENT": _on_event,
+        f"UNKNOWN_{px4_events.EVENT_MSG_ID}": _on_event,
+        "CURRENT_EVENT_SEQUENCE": _on_current_event_sequence,
+        f"UNKNOWN_{px4_events.CURRENT_EVENT_SEQUENCE_MSG_ID}": _on_current_event_sequence,
     }
 
 

@@ -3,6 +3,20 @@
     WAIT_ESTIMATE -> STREAM_WARMUP -> ARM -> SWITCH_MODE -> TAKEOFF -> FLY -> HOLD | LAND
                                                                          LAND -> DISARM -> DONE
     any error, staleness, guard or interrupt -> FAILSAFE (Hold or Land first, then exit 1)
+    the vehicle leaves OFFBOARD on its own in TAKEOFF or FLY (its failsafe) -> FAILSAFE
+
+The vehicle's own failsafe (``mission.autopilot_failsafe``, default "accept"): when the
+autopilot takes the vehicle out of OFFBOARD / GUIDED by itself (PX4's offboard loss: RTL
+after COM_OF_LOSS_T with its default COM_OBL_RC_ACT and no manual control), the flight ends
+failsafe with the mode named ("vehicle in AUTO.RTL, left to the autopilot"), and nothing is
+commanded over it when the mode is one of :func:`offboard.modes.safe_end_modes` or a pilot
+mode. Our own failsafe (stale telemetry, a guard, Ctrl-C ...) asks for LAND or HOLD; when
+the vehicle is already in a safe end mode that request is not sent. PX4 may run its own
+offboard-loss failsafe while our telemetry is stale (the setpoints stop with it): after
+``PX4_OFFBOARD_LOSS_S`` of staleness no mode request is sent and none of the setpoints that
+would take PX4 back into OFFBOARD, and once the telemetry is back ``MODE_SETTLE_S`` passes
+(a HEARTBEAT) before the mode is judged. "override" keeps the older behaviour: LAND or HOLD
+is asked for whatever the autopilot chose.
 
 ArduCopter switches to GUIDED before it arms (SWITCH_MODE -> ARM): it refuses to arm in
 some modes (LAND: "Arm: LAND mode not armable"), and the refusal's reason, sent as
@@ -31,19 +45,20 @@ to stream, which COMMAND_LONG to send).
 
 from __future__ import annotations
 
-import enum
 import math
-from dataclasses import dataclass, field, replace
-from typing import Mapping, Optional
+from dataclasses import replace
+from typing import Optional
 
 import numpy as np
 
 from offboard import modes
 from offboard.flight_params import MissionParams
+from offboard.mission_types import (EXIT_DONE, EXIT_FAILSAFE, MAV_LANDED_STATE_ON_GROUND,  # noqa: F401 (re-exported)
+                                    PHASE_CODE, Ack, Action, Observation, Phase, Setpoint)
 from offboard.modes import Flavour
 from offboard.geometry import yaw_of_q
 from offboard.trajectory import HoverTrajectory, Trajectory, WaypointTrajectory
-from offboard.types import Reference, VehicleState
+from offboard.types import Reference
 
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
@@ -51,74 +66,14 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_IN_PROGRESS = 5
-MAV_LANDED_STATE_ON_GROUND = 1  # EXTENDED_SYS_STATE.landed_state
-
-EXIT_DONE, EXIT_FAILSAFE = 0, 1
-
-
-class Phase(str, enum.Enum):
-    WAIT_ESTIMATE = "WAIT_ESTIMATE"
-    STREAM_WARMUP = "STREAM_WARMUP"
-    ARM = "ARM"
-    SWITCH_MODE = "SWITCH_MODE"
-    TAKEOFF = "TAKEOFF"
-    FLY = "FLY"
-    HOLD = "HOLD"
-    LAND = "LAND"
-    DISARM = "DISARM"
-    DONE = "DONE"
-    FAILSAFE = "FAILSAFE"
-
-
-PHASE_CODE = {p: i for i, p in enumerate(Phase)}  # for the CSV
-
-
-class Setpoint(str, enum.Enum):
-    NONE = "none"  # stream nothing
-    IDLE = "idle"  # on the ground: zero rates, idle thrust, level attitude
-    TRACK = "track"  # the controller's output for ``Action.reference``
-
-
-@dataclass(frozen=True)
-class Ack:
-    rx_s: float
-    result: int
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the runner knows at one cycle (local clock ``now_s``; vehicle clock in ``state``)."""
-
-    now_s: float
-    state: Optional[VehicleState] = None  # latest full estimate, None until one exists
-    fresh: bool = False  # the state is not stale
-    armed: Optional[bool] = None  # None until a HEARTBEAT
-    mode: Optional[str] = None
-    landed_state: Optional[int] = None  # None when EXTENDED_SYS_STATE never came
-    acks: Mapping[int, Ack] = field(default_factory=dict)  # latest COMMAND_ACK per command
-    interrupt: Optional[str] = None  # e.g. "interrupted (SIGINT)"
-    error: Optional[str] = None  # a guard's reason (stale, fence, NaN, ...)
-    texts: tuple[tuple[float, str], ...] = ()  # recent STATUSTEXTs (local rx time, text), oldest first
-    missing: str = ""  # while there is no state: what has not arrived
-    operator: Optional[str] = None  # an operator's request (offboard.bus): "hold", "land" or "arm"
-
-    def on_ground(self) -> bool:
-        if self.landed_state is not None and self.landed_state != 0:
-            return self.landed_state == MAV_LANDED_STATE_ON_GROUND
-        return not bool(self.armed)
-
-
-@dataclass(frozen=True)
-class Action:
-    phase: Phase
-    setpoint: Setpoint = Setpoint.NONE
-    reference: Optional[Reference] = None
-    command: Optional[tuple[int, tuple[float, ...]]] = None  # COMMAND_LONG to send now
-    finished: bool = False
-    exit_code: int = EXIT_DONE
-    reason: str = ""
-    traj_t_s: Optional[float] = None  # trajectory clock (vehicle s since FLY began)
-    ground_hold: bool = False  # TAKEOFF before lift-off: level, zero rates, adaptation held
+# PX4's COM_OF_LOSS_T default: this long without setpoints, PX4 runs its own offboard-loss failsafe
+PX4_OFFBOARD_LOSS_S = 1.0
+# after a stale stretch that long: wait for a HEARTBEAT (1 Hz) before judging the vehicle's mode
+MODE_SETTLE_S = 1.5
+# the vehicle out of OFFBOARD this long before it counts as its own switch: an error that comes
+# with the mode change (a reboot: its HEARTBEAT is sent at once, its clock step comes with the
+# next state) is ours to handle first
+LEFT_OFFBOARD_CONFIRM_S = 0.2
 
 
 class TakeoffPath(Trajectory):
@@ -213,6 +168,11 @@ class Mission:
         self._fs_ref: Optional[Reference] = None
         self._land_since: Optional[float] = None
         self._operator_arm = False
+        self._last_fresh_s: Optional[float] = None  # local time of the latest fresh state
+        self._lapse_end_s: Optional[float] = None  # when fresh telemetry came back after a long stale stretch
+        self._autopilot_switched = False  # the vehicle left OFFBOARD by itself while we flew
+        self._seen_armed = False
+        self._left_since: Optional[float] = None  # first seen out of OFFBOARD in TAKEOFF / FLY
 
     # --- helpers ------------------------------------------------------------------------------
 
@@ -250,6 +210,11 @@ class Mission:
         if self._start_s is None:
             self._start_s = obs.now_s
             self._enter(Phase.WAIT_ESTIMATE, obs.now_s)
+        self._seen_armed = self._seen_armed or bool(obs.armed)
+        if obs.fresh:
+            if self._last_fresh_s is not None and obs.now_s - self._last_fresh_s >= PX4_OFFBOARD_LOSS_S:
+                self._lapse_end_s = obs.now_s
+            self._last_fresh_s = obs.now_s
         if self.phase == Phase.DONE:
             return Action(Phase.DONE, finished=True, exit_code=EXIT_DONE)
         if self.phase == Phase.FAILSAFE:
@@ -260,6 +225,12 @@ class Mission:
             return self._fail(obs, obs.error)
         if self.phase not in (Phase.WAIT_ESTIMATE,) and not obs.fresh:
             return self._fail(obs, "telemetry stale")
+        if self.phase in (Phase.TAKEOFF, Phase.FLY) and self._left_offboard(obs):
+            self._left_since = obs.now_s if self._left_since is None else self._left_since
+            if obs.now_s - self._left_since >= LEFT_OFFBOARD_CONFIRM_S:
+                return self._autopilot_switch(obs)
+        else:
+            self._left_since = None
         if obs.operator:
             self._operator(obs)
         handler = {
@@ -444,10 +415,45 @@ class Mission:
             return self._land(obs) if nxt == Phase.LAND else self._hold(obs)
         return Action(Phase.FLY, Setpoint.TRACK, self.trajectory.sample(t), traj_t_s=t)
 
+    def _left_offboard(self, obs: Observation) -> bool:
+        """The vehicle is no longer in the offboard mode we put it in (its own doing)."""
+        return obs.mode is not None and modes.canonical_or_none(self.flavour, obs.mode) != \
+            modes.offboard_mode(self.flavour)
+
+    def _autopilot_chose(self, mode: Optional[str]) -> Optional[str]:
+        """With ``autopilot_failsafe`` "accept": how the mode the vehicle is in is described
+        when it is the autopilot's (or a pilot's) to keep, else None. A mode that lands by
+        itself (LAND, RTL ...) is always kept; a hover (HOLD, LOITER) or a pilot mode when
+        the autopilot switched to it in flight, or when our own failsafe wants a hold too
+        (our LAND after a hold is no fight: the hold is not where the flight ends)."""
+        if self.p.autopilot_failsafe != "accept" or mode is None:
+            return None
+        long = modes.long_name(self.flavour, mode)
+        if modes.lands_by_itself(self.flavour, mode):
+            return f"vehicle in {long}, left to the autopilot"
+        if not (self._autopilot_switched or self.failsafe_mode == "hold"):
+            return None
+        if modes.is_safe_end_mode(self.flavour, mode):
+            return f"vehicle in {long}, left to the autopilot"
+        if modes.is_pilot_mode(self.flavour, mode):
+            return f"vehicle in {long} (a pilot mode), left to the pilot"
+        return None
+
+    def _autopilot_switch(self, obs: Observation) -> Action:
+        self._autopilot_switched = True
+        return self._fail(obs, f"the autopilot switched from {modes.offboard_mode(self.flavour)} to "
+                               f"{modes.long_name(self.flavour, obs.mode)}")
+
     def _switch_to(self, obs: Observation, name: str, phase: Phase) -> tuple[Optional[Action], bool]:
-        """Keep the trajectory's end point streamed while asking for ``name``; (action, done)."""
+        """Keep the trajectory's end point streamed while asking for ``name``; (action, done).
+        The vehicle already in a mode of its own choosing (see :meth:`_autopilot_chose`) ends
+        the flight failsafe instead."""
         if obs.mode == name:
             return None, True
+        if self._left_offboard(obs) and (modes.is_safe_end_mode(self.flavour, obs.mode)
+                                         or modes.is_pilot_mode(self.flavour, obs.mode)) \
+                and self.p.autopilot_failsafe == "accept":
+            return self._autopilot_switch(obs), False
         cmd, err = self._attempt_for(f"switch to {name}", self._mode_cmd(name, bool(obs.armed))).step(obs)
         if err:
             return self._fail(obs, err), False
@@ -499,28 +505,55 @@ class Mission:
 
     def _failsafe(self, obs: Observation) -> Action:
         """Hold or Land first (confirmed by HEARTBEAT), then finish with exit 1. Nothing to
-        command on a vehicle that is not armed. While the switch is pending a fresh state
-        keeps a position-hold setpoint streaming (never a silent OFFBOARD); a stale one
-        streams nothing, so PX4's own offboard-loss failsafe (COM_OF_LOSS_T) also applies."""
-        fin = Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
-        if self._failsafe_done or obs.armed is False or obs.armed is None:
+        command on a vehicle that is not armed, nor (``autopilot_failsafe`` "accept") over a
+        mode the autopilot chose. While the switch is pending a fresh state keeps a
+        position-hold setpoint streaming (never a silent OFFBOARD); a stale one streams
+        nothing, so PX4's own offboard-loss failsafe (COM_OF_LOSS_T) also applies, and on PX4
+        a long stale stretch holds every request back (see the module docstring)."""
+        if self._failsafe_done or obs.armed is None:
             self._failsafe_done = True
-            return fin
-        name = (modes.land_mode if self.failsafe_mode == "land" else modes.hold_mode)(self.flavour)
-        if obs.mode == name:
-            self._failsafe_done = True
-            self.reason = f"{self.reason}; vehicle in {name}"
             return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+        if obs.armed is False:  # nothing to command; say so when it had been armed (its own failsafe landed it)
+            return self._finish_failsafe("vehicle disarmed") if self._seen_armed else self._finish_failsafe(None)
+        name = (modes.land_mode if self.failsafe_mode == "land" else modes.hold_mode)(self.flavour)
+        chose = self._autopilot_chose(obs.mode) if self._left_offboard(obs) else None
+        if chose and self._autopilot_switched:
+            return self._finish_failsafe(chose)
+        if modes.canonical_or_none(self.flavour, obs.mode) == name:
+            return self._finish_failsafe(f"vehicle in {name}")
+        if chose:
+            return self._finish_failsafe(chose)
+        if self._held_back(obs):
+            limit = self.p.command_timeout_s * (self.p.command_retries + 1)
+            if not obs.fresh and obs.now_s - self.t_phase > limit:
+                return self._finish_failsafe(
+                    f"no telemetry for {obs.now_s - (self._last_fresh_s or self.t_phase):.1f} s: "
+                    f"left to the vehicle's own failsafe")
+            return Action(Phase.FAILSAFE, reason=self.reason)  # no request, no setpoint: learn the mode first
         cmd, err = self._attempt_for(f"failsafe switch to {name}", self._mode_cmd(name, True)).step(obs)
         if err:
-            self._failsafe_done = True
-            self.reason = f"{self.reason}; {err}"
-            return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+            return self._finish_failsafe(err)
         if obs.fresh and obs.state is not None:
             if self._fs_ref is None:
                 self._fs_ref = HoverTrajectory(tuple(float(v) for v in obs.state.pos_ned_m), 0.0).sample(0.0)
             return Action(Phase.FAILSAFE, Setpoint.TRACK, self._fs_ref, command=cmd, reason=self.reason)
         return Action(Phase.FAILSAFE, command=cmd, reason=self.reason)
+
+    def _finish_failsafe(self, what: Optional[str]) -> Action:
+        self._failsafe_done = True
+        if what:
+            self.reason = f"{self.reason}; {what}"
+        return Action(Phase.FAILSAFE, finished=True, exit_code=EXIT_FAILSAFE, reason=self.reason)
+
+    def _held_back(self, obs: Observation) -> bool:
+        """PX4 with "accept": its own offboard-loss failsafe may have run (no fresh state, so
+        no setpoint, for PX4_OFFBOARD_LOSS_S), and the mode it chose is not known yet (still
+        stale, or fresh again for less than MODE_SETTLE_S): send nothing that would undo it."""
+        if self.flavour != "px4" or self.p.autopilot_failsafe != "accept":
+            return False
+        if not obs.fresh:
+            return self._last_fresh_s is not None and obs.now_s - self._last_fresh_s >= PX4_OFFBOARD_LOSS_S
+        return self._lapse_end_s is not None and obs.now_s - self._lapse_end_s < MODE_SETTLE_S
 
 
 def phase_durations(history: list[tuple[float, Phase]]) -> list[dict]:

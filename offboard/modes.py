@@ -80,6 +80,10 @@ _PX4_ALIASES: dict[str, str] = {
     "AUTO.FOLLOW_TARGET": "FOLLOW_TARGET",
     "AUTO.PRECLAND": "PRECLAND",
     "AUTO.VTOL_TAKEOFF": "VTOL_TAKEOFF",
+    # MAVSDK's FlightMode names (offboard.mavsdk_backend reports them as they are)
+    "RETURN_TO_LAUNCH": "RTL",
+    "RETURN": "RTL",
+    "FOLLOW_ME": "FOLLOW_TARGET",
 }
 _PX4_BY_MAIN_SUB = {v: k for k, v in _PX4_MODES.items()}
 
@@ -122,6 +126,36 @@ _OFFBOARD = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 # which the offboard position loop needs anyway).
 _HOLD = {"px4": "HOLD", "ardupilot": "LOITER"}
 _LAND = {"px4": "LAND", "ardupilot": "LAND"}
+
+
+# Modes in which the autopilot itself brings the vehicle to safety: where its own failsafes
+# send it (PX4: COM_OBL_RC_ACT, NAV_DLL_ACT, NAV_RCL_ACT, COM_LOW_BAT_ACT ... and the
+# fallback chain of failsafe.cpp checkModeFallback, which ends in RTL; ArduCopter: FS_GCS_ENABLE,
+# FS_THR_ENABLE, BATT_FS_*, FS_EKF_ACTION ...), plus the HOLD and LAND modes the offboard
+# program's own failsafe asks for. A flight whose vehicle is in one of them has ended safely:
+# the controller commands nothing over it (offboard.mission, ``mission.autopilot_failsafe``),
+# and offboard.faults counts it as an allowed end state. Pilot modes (PX4 POSCTL, ALTCTL,
+# STABILIZED ..., ArduCopter STABILIZE, ALT_HOLD, POSHOLD ...) are not in the set: they are
+# safe only with a pilot on the sticks.
+_SAFE_END: dict[str, tuple[str, ...]] = {
+    "px4": ("HOLD", "LAND", "RTL", "PRECLAND"),
+    "ardupilot": ("LOITER", "LAND", "RTL", "SMART_RTL", "AUTO_RTL", "BRAKE"),
+}
+# Of those, the ones that end the flight on the ground by themselves (a HOLD / LOITER hovers
+# until something else happens).
+_LANDING: dict[str, tuple[str, ...]] = {
+    "px4": ("LAND", "RTL", "PRECLAND"),
+    "ardupilot": ("LAND", "RTL", "SMART_RTL", "AUTO_RTL"),
+}
+# Modes a pilot flies on the sticks.
+_PILOT: dict[str, tuple[str, ...]] = {
+    "px4": ("MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE", "ORBIT"),
+    "ardupilot": ("STABILIZE", "ACRO", "ALT_HOLD", "DRIFT", "SPORT", "POSHOLD", "FLOWHOLD", "ZIGZAG"),
+}
+# PX4's own spelling of its AUTO sub modes (commander's nav_state names, as QGC's logs show them)
+_PX4_LONG = {"HOLD": "AUTO.LOITER", "LAND": "AUTO.LAND", "RTL": "AUTO.RTL", "PRECLAND": "AUTO.PRECLAND",
+             "MISSION": "AUTO.MISSION", "TAKEOFF": "AUTO.TAKEOFF", "READY": "AUTO.READY",
+             "FOLLOW_TARGET": "AUTO.FOLLOW_TARGET", "VTOL_TAKEOFF": "AUTO.VTOL_TAKEOFF"}
 
 
 def _check_flavour(flavour: str) -> Flavour:
@@ -232,3 +266,38 @@ def hold_mode(flavour: Flavour) -> str:
 
 def land_mode(flavour: Flavour) -> str:
     return _LAND[_check_flavour(flavour)]
+
+
+def canonical_or_none(flavour: Flavour, name: Optional[str]) -> Optional[str]:
+    """:func:`canonical_mode`, or None for None or a name not in the table (e.g. ``UNKNOWN(7)``)."""
+    if name is None:
+        return None
+    try:
+        return canonical_mode(flavour, name)
+    except ModeError:
+        return None
+
+
+def safe_end_modes(flavour: Flavour) -> tuple[str, ...]:
+    """The modes in which the autopilot flies the vehicle to safety on its own (see _SAFE_END)."""
+    return _SAFE_END[_check_flavour(flavour)]
+
+
+def is_safe_end_mode(flavour: Flavour, name: Optional[str]) -> bool:
+    return canonical_or_none(flavour, name) in _SAFE_END[_check_flavour(flavour)]
+
+
+def lands_by_itself(flavour: Flavour, name: Optional[str]) -> bool:
+    """A safe end mode that ends on the ground (LAND, RTL ...), not a hover (HOLD, LOITER)."""
+    return canonical_or_none(flavour, name) in _LANDING[_check_flavour(flavour)]
+
+
+def is_pilot_mode(flavour: Flavour, name: Optional[str]) -> bool:
+    return canonical_or_none(flavour, name) in _PILOT[_check_flavour(flavour)]
+
+
+def long_name(flavour: Flavour, name: str) -> str:
+    """How the autopilot itself names a mode: PX4's AUTO sub modes as ``AUTO.RTL``,
+    ``AUTO.LAND``, ``AUTO.LOITER`` ...; everything else its canonical name."""
+    key = canonical_or_none(flavour, name) or name
+    return _PX4_LONG.get(key, key) if flavour == "px4" else key

@@ -9,14 +9,17 @@ This module is the PX4 flavour and the machinery both flavours share; the ArduCo
 is :class:`sim_bridge.ardupilot.ArduCopter`, a subclass that overrides the hooks below
 (``_param_specs``, ``_arm_refusal``, ``_fly``, ``_flavour_failsafes`` ...).
 
-PX4 (design/MAVLINK.md, "Offboard"): boots in HOLD (AUTO.LOITER). OFFBOARD is accepted only
-while a valid setpoint fresher than ``COM_OF_LOSS_T`` exists, else
-``MAV_RESULT_TEMPORARILY_REJECTED``; setpoints are received (and keep the stream alive) in
-every mode but act only in OFFBOARD. When the stream is older than ``COM_OF_LOSS_T`` in
-OFFBOARD the vehicle falls back to HOLD (its own position hold) and, after ``SIM_FS_LAND_T``
-in that failsafe hold, to LAND. (Real PX4's fallback is ``COM_OBL_RC_ACT``; without RC that
-is Hold. The hold-then-land timer is a bundled-vehicle parameter, not PX4's.) Auto-disarm on
-the ground: ``COM_DISARM_LAND`` after a landing, ``COM_DISARM_PRFLT`` when it never took off;
+PX4 (design/MAVLINK.md, "Offboard"): boots in HOLD (AUTO.LOITER). In the air OFFBOARD is
+accepted only while a valid setpoint fresher than ``COM_OF_LOSS_T`` exists, else
+``MAV_RESULT_TEMPORARILY_REJECTED``; disarmed it is accepted as PX4 v1.17 does (the mode is
+selected, arming in it is then refused until setpoints come). Setpoints are received (and
+keep the stream alive) in every mode but act only in OFFBOARD. When the stream is older than
+``COM_OF_LOSS_T`` in OFFBOARD, PX4's mode fallback runs (:mod:`sim_bridge.px4`:
+``COM_OBL_RC_ACT``, ``COM_RC_IN_MODE`` and the chain of ``checkModeFallback``; without a
+pilot's MANUAL_CONTROL every default ends in AUTO.RTL, flown as that module says), cleared
+when the setpoints come back (OFFBOARD again), by a commanded mode, or by disarming. A
+refused arming is ``TEMPORARILY_REJECTED`` with PX4's words ("Arming denied: ..."). Auto-disarm
+on the ground: ``COM_DISARM_LAND`` after a landing, ``COM_DISARM_PRFLT`` when it never took off;
 disarming in the air needs the force magic 21196; arming needs a finite state.
 
 Setpoint checks (a rejected setpoint is counted and never reaches the physics):
@@ -34,7 +37,6 @@ ArduCopter has no handler for it at all (the ArduCopter flavour ignores it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Literal, Optional
 
 import numpy as np
@@ -44,97 +46,17 @@ from offboard.allocation import Mixer, ThrustCurve, allocation_matrix
 from offboard.control.px4 import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
 from offboard.geometry import yaw_of_q
 from offboard.params import VehicleParams
+from sim_bridge import px4
 from sim_bridge.ap_params import (ParamSpec, ParamTable, decode_param_value,  # noqa: F401 (re-exported)
                                    encode_param_value)
+from sim_bridge.ap_types import (  # noqa: F401 (re-exported)
+    ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS, LANDED_UNDEFINED,
+    LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING, IGNORE_ROLL_RATE,
+    IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THROTTLE, IGNORE_ATTITUDE, ARM_FORCE_MAGIC,
+    GUID_OPTIONS_THRUST, SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO, UNIT_Q_TOL, REJECT_KINDS,
+    Event, AttitudeSetpoint, ActuatorSetpoint, Actuation, StateIn)
 
 Flavour = Literal["px4", "ardupilot"]
-
-# MAV_RESULT (common.xml)
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
-# MAV_LANDED_STATE (common.xml)
-LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
-# ATTITUDE_TARGET_TYPEMASK bits (common.xml)
-IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE = 1, 2, 4
-IGNORE_THROTTLE, IGNORE_ATTITUDE = 64, 128
-ARM_FORCE_MAGIC = 21196
-GUID_OPTIONS_THRUST = 8  # ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust
-
-# MAV_SEVERITY (common.xml)
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_INFO = 2, 4, 6
-
-UNIT_Q_TOL = 1e-3
-# Setpoint counters. The last three are ArduCopter's: a SET_ATTITUDE_TARGET outside GUIDED,
-# one with the throttle ignored (GUIDED re-initialised), a SET_ACTUATOR_CONTROL_TARGET.
-REJECT_KINDS = ("nonfinite", "non_unit_q", "wrong_target", "unsupported_mask", "partial_rates",
-                "bad_group", "out_of_range", "not_guided", "throttle_ignored", "ignored_actuator")
-
-
-# =========================================================================================
-# Parameters
-# =========================================================================================
-
-def _px4_params(hover: float) -> tuple[ParamSpec, ...]:
-    return (
-        ParamSpec("COM_OF_LOSS_T", 1.0, "float", 0.0, 60.0, "s", "offboard setpoint freshness / loss time"),
-        ParamSpec("COM_DISARM_LAND", 2.0, "float", -1.0, 20.0, "s", "auto-disarm after landing (<0 off)"),
-        ParamSpec("COM_DISARM_PRFLT", 10.0, "float", -1.0, 60.0, "s", "auto-disarm if no takeoff (<0 off)"),
-        ParamSpec("MPC_THR_HOVER", hover, "float", 0.1, 0.8, "norm", "hover thrust of the own position loop"),
-        ParamSpec("MPC_LAND_SPEED", 0.7, "float", 0.1, 5.0, "m/s", "descent speed in LAND"),
-        ParamSpec("MIS_TAKEOFF_ALT", 2.5, "float", 0.0, 100.0, "m", "default takeoff altitude"),
-        ParamSpec("SIM_FS_LAND_T", 10.0, "float", -1.0, 600.0, "s",
-                  "bundled vehicle only: failsafe hold time before LAND (<0 never)"),
-    )
-
-
-# =========================================================================================
-# Values in and out
-# =========================================================================================
-
-@dataclass(frozen=True)
-class Event:
-    t_s: float
-    kind: str  # mode, arm, disarm, failsafe, reject, command, param, landed, text (a STATUSTEXT), land_complete
-    text: str
-    data: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class AttitudeSetpoint:
-    t_s: float
-    q_wxyz: Optional[np.ndarray]  # None: attitude ignored
-    rate_frd_rad_s: np.ndarray  # ignored components are 0 (use_rate says which)
-    use_rate: tuple[bool, bool, bool]
-    thrust_norm: Optional[float]  # None: throttle ignored (the last one is kept)
-    type_mask: int
-
-
-@dataclass(frozen=True)
-class ActuatorSetpoint:
-    t_s: float
-    torque_norm: np.ndarray  # -1..1
-    thrust_norm: float  # 0..1
-
-
-@dataclass(frozen=True)
-class Actuation:
-    """What goes into the plant: (F, tau) and, with motors, the rotor speed commands."""
-
-    thrust_n: float
-    torque_frd_nm: np.ndarray
-    rotor_cmd_rad_s: Optional[np.ndarray]
-    saturated: bool = False
-
-
-@dataclass(frozen=True)
-class StateIn:
-    """Ground truth the autopilot reads (its 'estimator' is perfect)."""
-
-    t_s: float
-    pos_ned_m: np.ndarray
-    vel_ned_m_s: np.ndarray
-    q_wxyz: np.ndarray
-    rate_frd_rad_s: np.ndarray
-    on_ground: bool
 
 
 # =========================================================================================
@@ -149,9 +71,12 @@ class Autopilot:
 
     BOOT_MODE = "HOLD"  # mode at power-on
     REBOOT_MODE = "HOLD"  # mode after an in-air restart (sim_bridge.vehicle.Fault "reboot")
-    MODES: tuple[str, ...] = ("OFFBOARD", "HOLD", "LAND", "POSCTL")  # the modes the bundled vehicle flies
+    # the modes the bundled vehicle flies on request (TERMINATION only as a failsafe)
+    MODES: tuple[str, ...] = ("OFFBOARD", "HOLD", "LAND", "POSCTL", "ALTCTL", "STABILIZED", "RTL", "MISSION")
     OFFBOARD_MODES: tuple[str, ...] = ("OFFBOARD",)
-    HOLD_MODES: tuple[str, ...] = ("HOLD", "POSCTL", "LAND")  # entering one captures a position to hold
+    # entering one captures a position to hold (POSCTL, ALTCTL, STABILIZED: centred sticks)
+    HOLD_MODES: tuple[str, ...] = ("HOLD", "POSCTL", "ALTCTL", "STABILIZED", "LAND", "RTL")
+    UNARMABLE: tuple[str, ...] = ("LAND", "RTL")  # PX4: arming refused in these
     HOVER_PARAM = "MPC_THR_HOVER"
 
     def __init__(self, flavour: Flavour, vehicle: VehicleParams, gravity_m_s2: float, motors: bool,
@@ -186,6 +111,11 @@ class Autopilot:
         self.hold_sp: Optional[np.ndarray] = None  # position hold / takeoff target
         self.hold_yaw = 0.0
         self.failsafe_since: Optional[float] = None  # in a failsafe hold since
+        self.intended_mode = self.BOOT_MODE  # PX4's user intended mode (what was last asked for)
+        self.fallback: Optional[px4.Fallback] = None  # PX4's offboard-loss fallback, while it holds
+        self.manual_t: Optional[float] = None  # the last MANUAL_CONTROL (PX4: a pilot's input)
+        self.home_ned: Optional[np.ndarray] = None  # where it armed (PX4's home)
+        self.rtl: Optional[px4.Rtl] = None
         self.landed = True  # the plant touches the ground (the flavour may keep its own flag)
         self.took_off = False
         self.ground_since: Optional[float] = 0.0
@@ -204,7 +134,7 @@ class Autopilot:
 
     def _param_specs(self, hover: float) -> tuple[ParamSpec, ...]:
         """Hook: the parameter table."""
-        return _px4_params(hover)
+        return px4.px4_params(hover)
 
     def _stream_timeout_s(self) -> float:
         """Hook: how long a setpoint keeps the offboard stream alive."""
@@ -217,11 +147,18 @@ class Autopilot:
         """Hook: the mode changed (after the generic resets)."""
 
     def _arm_refusal(self, t: float, force: bool, st: StateIn) -> Optional[tuple[int, str]]:
-        """Hook: (MAV_RESULT, why) if arming is refused in this state, else None."""
-        if self.mode == "LAND" and not force:
-            return DENIED, "arming denied: in LAND"
-        if self.mode == "OFFBOARD" and not self.setpoint_fresh(t) and not force:
-            return DENIED, "arming denied: no offboard setpoint"
+        """Hook: (MAV_RESULT, why) if arming is refused in this state, else None. PX4:
+        TEMPORARILY_REJECTED, with the words of its event and the failing check."""
+        if force:
+            return None
+        if self.mode in self.UNARMABLE:
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first"
+        if self.mode == "MISSION":  # the bundled vehicle has no missions
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first (No valid mission available)"
+        if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first (No offboard signal)"
+        if self.mode in px4.NEEDS_MANUAL_CONTROL and not self.has_manual_control(t):
+            return TEMPORARILY_REJECTED, "Arming denied: Resolve system health failures first (No manual control input)"
         return None
 
     def _disarm_refusal(self, force: bool) -> Optional[tuple[int, str]]:
@@ -240,10 +177,19 @@ class Autopilot:
         """Hook: an in-air restart."""
 
     def _mode_refusal(self, t: float, mode: str) -> Optional[tuple[int, str]]:
-        """Hook: (MAV_RESULT, why) if switching to ``mode`` is refused now, else None."""
+        """Hook: (MAV_RESULT, why) if switching to ``mode`` is refused now, else None. PX4
+        selects any mode while disarmed (arming then checks it); armed, a mode that cannot
+        run (OFFBOARD without a fresh setpoint, a pilot mode without manual control) is
+        TEMPORARILY_REJECTED."""
+        if not self.armed:
+            return None
         if mode == "OFFBOARD" and not self.setpoint_fresh(t):
             age = t - self.last_sp_t
-            return TEMPORARILY_REJECTED, f"OFFBOARD rejected: no setpoint within COM_OF_LOSS_T (last {age:.2f} s ago)"
+            return TEMPORARILY_REJECTED, f"Switching to mode 'Offboard' is currently not possible (no setpoint for {age:.2f} s)"
+        if mode in px4.NEEDS_MANUAL_CONTROL and not self.has_manual_control(t):
+            return TEMPORARILY_REJECTED, f"Switching to mode '{mode}' is currently not possible (no manual control)"
+        if mode == "MISSION":
+            return TEMPORARILY_REJECTED, "Switching to mode 'Mission' is currently not possible (no mission)"
         return None
 
     def _disarmed_tick(self, st: StateIn, dt: float) -> None:
@@ -259,19 +205,29 @@ class Autopilot:
         limit = self.params["COM_DISARM_LAND"] if self.took_off else self.params["COM_DISARM_PRFLT"]
         if limit >= 0.0 and on_ground_for >= limit and self.mode != "TAKEOFF":
             self._disarm(t, f"auto-disarm: on the ground for {on_ground_for:.1f} s")
-            if self.mode == "LAND":
+            if self.mode in ("LAND", "RTL"):
                 self._set_mode(t, "HOLD", "landed and disarmed", st)
             return True
         return False
 
     def _flavour_failsafes(self, st: StateIn) -> None:
-        """Hook: the flavour's stream-loss failsafe. PX4: OFFBOARD -> HOLD after COM_OF_LOSS_T."""
+        """Hook: the flavour's stream-loss failsafe. PX4: the offboard-loss mode fallback
+        after COM_OF_LOSS_T (sim_bridge.px4), cleared when the setpoints come back."""
         t = st.t_s
         if self.mode == "OFFBOARD" and not self.setpoint_fresh(t):
             age = t - self.last_sp_t
-            self._set_mode(t, "HOLD", f"failsafe: offboard setpoint lost for {age:.2f} s > COM_OF_LOSS_T", st)
-            self.failsafe_since = t
-            self._event(t, "failsafe", "failsafe: offboard lost > COM_OF_LOSS_T: HOLD", action="HOLD", age_s=age)
+            fb = px4.offboard_loss(int(self.params["COM_OBL_RC_ACT"]), self.has_manual_control(t))
+            self._event(t, "failsafe", fb.text, action=fb.mode or "DISARM", chain=list(fb.chain), age_s=age)
+            if fb.mode is None:
+                self._disarm(t, f"failsafe: offboard setpoint lost for {age:.2f} s (COM_OBL_RC_ACT 7)")
+                return
+            self._set_mode(t, fb.mode, f"failsafe: offboard setpoint lost for {age:.2f} s > COM_OF_LOSS_T", st)
+            self.fallback = fb
+            if fb.mode == "TERMINATION":
+                self._disarm(t, "failsafe: flight termination (COM_OBL_RC_ACT 6)")
+        elif self.fallback is not None and self.intended_mode == "OFFBOARD" and self.setpoint_fresh(t):
+            self._set_mode(t, "OFFBOARD", "failsafe cleared: offboard setpoints again", st)
+            self.fallback = None
 
     def _land_speed_m_s(self) -> float:
         """Hook: the final descent speed of LAND."""
@@ -310,7 +266,7 @@ class Autopilot:
     def landed_state(self) -> int:
         if self.landed:
             return LANDED_ON_GROUND
-        if self.mode == "LAND":
+        if self.mode == "LAND" or (self.rtl is not None and self.rtl.landing):
             return LANDED_LANDING
         if self.mode == "TAKEOFF":
             return LANDED_TAKEOFF
@@ -323,6 +279,9 @@ class Autopilot:
         self.failsafe_since = None
         if mode in self.HOLD_MODES and st is not None:
             self._capture_hold(st)
+        self.rtl = None
+        if mode == "RTL" and st is not None:
+            self._start_rtl(t, st)
         self.pos.reset()
         self._on_mode_change(t, old, mode, st)
         self._event(t, "mode", f"mode {old} -> {mode}: {reason}", old=old, new=mode, reason=reason)
@@ -407,6 +366,8 @@ class Autopilot:
                 return DENIED, "arming denied: state estimate not valid"
             refusal = self._arm_refusal(t, force, st)
             if refusal is not None:
+                if self.flavour == "px4":  # PX4 says it (STATUSTEXT and EVENT)
+                    self._event(t, "text", refusal[1], severity=SEVERITY_CRITICAL)
                 return refusal
             self.armed = True
             self.armed_at = t
@@ -415,6 +376,7 @@ class Autopilot:
             self.rate.reset()
             self.pos.reset()
             self._capture_hold(st)
+            self.home_ned = np.array(st.pos_ned_m, dtype=float)
             self._on_armed(t, st)
             self._event(t, "arm", "armed" + (" (forced)" if force else ""), force=force)
             return ACCEPTED, "armed"
@@ -426,12 +388,37 @@ class Autopilot:
         self._disarm(t, "commanded" + (" (forced)" if force else ""))
         return ACCEPTED, "disarmed"
 
+    def can_arm(self, t: float, st: StateIn) -> bool:
+        """Arming would be accepted now (no force)."""
+        return self.armed or self._arm_refusal(t, False, st) is None
+
     def _disarm(self, t: float, reason: str) -> None:
         self.armed = False
         self.rate.reset()
         self.pos.reset()
         self._on_disarmed(t)
         self._event(t, "disarm", f"disarmed: {reason}", reason=reason)
+        if self.fallback is not None:  # disarming clears PX4's failsafe: the user's mode again
+            self.fallback = None
+            if self.mode != "TERMINATION":
+                self._set_mode(t, self.intended_mode, "failsafe cleared: disarmed")
+
+    def on_manual_control(self, t: float, target_system: int) -> bool:
+        """MANUAL_CONTROL (#69): a pilot's input is there (the sticks themselves are not flown)."""
+        if target_system not in (0, self.sysid):
+            return False
+        self.manual_t = t
+        return True
+
+    def has_manual_control(self, t: float) -> bool:
+        return px4.manual_control(int(self.params["COM_RC_IN_MODE"]), None if self.manual_t is None
+                                  else t - self.manual_t, self.params["COM_RC_LOSS_T"])
+
+    def _start_rtl(self, t: float, st: StateIn) -> None:
+        home = self.home_ned if self.home_ned is not None else np.array(st.pos_ned_m, dtype=float)
+        self.rtl = px4.Rtl(st.pos_ned_m, home)
+        self._event(t, "text", f"RTL: start return at {-st.pos_ned_m[2]:.0f} m "
+                               f"({home[2] - st.pos_ned_m[2]:.0f} m above destination)", severity=SEVERITY_INFO)
 
     def reboot(self, t: float, st: StateIn) -> None:
         """An in-air restart (``sim-vehicle --fault reboot@T``): setpoints forgotten,
@@ -444,7 +431,8 @@ class Autopilot:
         self.rate.reset()
         self.pos.reset()
         old = self.mode
-        self.mode = self.REBOOT_MODE
+        self.mode = self.intended_mode = self.REBOOT_MODE
+        self.fallback = None
         self._capture_hold(st)
         self._on_reboot(t, st)
         self._event(t, "reboot", "rebooted in the air", old=old)
@@ -460,8 +448,14 @@ class Autopilot:
         refusal = self._mode_refusal(t, mode)
         if refusal is not None:
             return refusal
-        self._set_mode(t, mode, "commanded", st)
+        self._commanded(t, mode, "commanded", st)
         return ACCEPTED, mode
+
+    def _commanded(self, t: float, mode: str, reason: str, st: Optional[StateIn]) -> None:
+        """A mode asked for: the user's intention, and (PX4) the end of a fallback."""
+        self.intended_mode = mode
+        self.fallback = None
+        self._set_mode(t, mode, reason, st)
 
     def cmd_takeoff(self, t: float, alt_above_home_m: float, st: StateIn) -> tuple[int, str]:
         if not self.armed:
@@ -469,13 +463,13 @@ class Autopilot:
         if not math.isfinite(alt_above_home_m):
             alt_above_home_m = self.params["MIS_TAKEOFF_ALT"]
         self._capture_hold(st)
-        self._set_mode(t, "TAKEOFF", "commanded takeoff")
+        self._commanded(t, "TAKEOFF", "commanded takeoff", None)
         self.hold_sp[2] = -abs(alt_above_home_m)
         self._event(t, "command", f"takeoff to {alt_above_home_m:.2f} m", alt=alt_above_home_m)
         return ACCEPTED, "takeoff"
 
     def cmd_land(self, t: float, st: StateIn) -> tuple[int, str]:
-        self._set_mode(t, "LAND", "commanded land", st)
+        self._commanded(t, "LAND", "commanded land", st)
         return ACCEPTED, "land"
 
     def param_set(self, t: float, name: str, value: float) -> tuple[bool, str]:
@@ -524,7 +518,7 @@ class Autopilot:
         if self._auto_disarm(st):
             return
         self._flavour_failsafes(st)
-        if self.failsafe_since is not None:
+        if self.failsafe_since is not None and "SIM_FS_LAND_T" in self.params.specs:  # ArduPilot flavour
             land_t = self.params["SIM_FS_LAND_T"]
             if land_t >= 0.0 and t - self.failsafe_since >= land_t and self.mode != "LAND":
                 self._set_mode(t, "LAND", f"failsafe: held {land_t:.1f} s after the loss (SIM_FS_LAND_T)", st)
@@ -585,7 +579,11 @@ class Autopilot:
             return self._idle_armed()
         sp = self.hold_sp.copy()
         vel_ff = np.zeros(3)
-        if self.mode == "LAND":
+        if self.mode == "RTL" and self.rtl is not None:
+            sp, vel_ff, started = self.rtl.step(st.pos_ned_m, self.params["MPC_XY_CRUISE"], dt)
+            if started:
+                self._event(st.t_s, "text", "RTL: land at destination", severity=SEVERITY_INFO)
+        if self.mode == "LAND" or (self.rtl is not None and self.rtl.landing):
             sp[2] = math.nan
             vel_ff[2] = self._land_speed_m_s()
         if takeoff and abs(st.pos_ned_m[2] - sp[2]) < 0.2:

@@ -60,6 +60,7 @@ except ImportError:  # pragma: no cover - older pymavlink
 
 from offboard import modes
 from offboard.geometry import q_rotate, q_conj, q_to_euler_rpy
+from sim_bridge import px4
 from sim_bridge.autopilot import (ACCEPTED, DENIED, FAILED, SEVERITY_INFO, UNSUPPORTED, ARM_FORCE_MAGIC, Event,
                                   ParamSpec, StateIn, decode_param_value, encode_param_value)
 from sim_bridge.vehicle import SimVehicle
@@ -294,7 +295,14 @@ class MavlinkFace:
         return target_system in (0, self.ap.sysid) and target_component in (0, self.ap.compid)
 
     def statustext(self, t: float, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self._send(t, self.mav.statustext_encode(severity, text[:50].encode()))
+        if self.flavour != "px4" or len(text) <= 50:
+            self._send(t, self.mav.statustext_encode(severity, text[:50].encode()))
+            return
+        # PX4 (mavlink_messages.cpp MavlinkStreamStatustext): 50-character chunks, one id per text
+        self._text_id = (getattr(self, "_text_id", 0) + 1) % 65536
+        data = text.encode()
+        for k in range(0, len(data), 50):
+            self._send(t, self.mav.statustext_encode(severity, data[k:k + 50], self._text_id, k // 50))
 
     def events(self, t: float, events: list[Event]) -> None:
         """Announce autopilot events: STATUSTEXT for transitions and the autopilot's own texts
@@ -332,6 +340,10 @@ class MavlinkFace:
 
     def _on_SET_ACTUATOR_CONTROL_TARGET(self, t: float, m) -> None:
         self.ap.on_actuator_target(t, m.target_system, m.target_component, m.group_mlx, list(m.controls))
+
+    def _on_MANUAL_CONTROL(self, t: float, m) -> None:
+        if self.ap.flavour == "px4":  # a pilot's input (COM_RC_IN_MODE); the sticks are not flown
+            self.ap.on_manual_control(t, m.target)
 
     def _on_REQUEST_DATA_STREAM(self, t: float, m) -> None:
         """ArduPilot: a stream group's rate for each of its messages (sim_bridge.ardupilot)."""
@@ -500,6 +512,8 @@ class MavlinkFace:
             base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             if ap.mode in ("GUIDED", "LOITER", "LAND", "RTL"):  # guided while its position controller runs
                 base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif self.flavour == "px4":
+            base |= px4.base_mode_flags(ap.mode)
         status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
         self._send(t, self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, modes.mav_autopilot_of(self.flavour),
                                                 base, ap.custom_mode, status))
@@ -576,7 +590,10 @@ class MavlinkFace:
                  | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                  | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                  | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            return mav.sys_status_encode(s, s, s, 0, 16800, -1, 100, 0, 0, 0, 0, 0, 0)
+            health = s
+            if self.ap.flavour == "px4" and not self.ap.armed and self.ap.can_arm(t, self._state()):
+                health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK  # PX4: in health only, when it would arm now
+            return mav.sys_status_encode(s, s, health, 0, 16800, -1, 100, 0, 0, 0, 0, 0, 0)
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state())
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:

@@ -53,6 +53,8 @@ if __name__ == "__main__" and __package__ in (None, ""):  # run as a script from
 
 from pymavlink import mavutil  # noqa: E402
 
+from offboard import modes as _mode_table  # noqa: E402
+from offboard import px4_events  # noqa: E402
 from offboard.link import parse_url  # noqa: E402
 
 mavlink = mavutil.mavlink
@@ -118,6 +120,10 @@ class Session:
         self.param_values: list[tuple[float, Any]] = []
         self._last_hb_tx = -math.inf
         self._on_tick: Optional[Callable[[float], None]] = None
+        self.flavour = "ardupilot"
+        self.events = px4_events.EventStream(px4_events.default_metadata())  # PX4's EVENTs as texts
+        self.sys_status: list[tuple[float, Any]] = []
+        self._chunks: dict[int, list[str]] = {}
 
     def close(self) -> None:
         self.conn.close()
@@ -130,6 +136,15 @@ class Session:
         ty = m.get_type()
         if ty == "BAD_DATA":
             return
+        if ty == f"UNKNOWN_{px4_events.EVENT_MSG_ID}":  # PX4's EVENT (pymavlink 2.4.50 lacks it)
+            buf = bytes(m.data)
+            if buf[0] == 0xFD and (buf[5], buf[6]) == self.target:
+                hb = self.latest.get("HEARTBEAT")
+                r = self.events.take(px4_events.parse_event(buf[10:10 + buf[1]]),
+                                     None if hb is None else int(hb.custom_mode))
+                if r is not None and not r.hidden:
+                    self.texts.append((t, r.text))
+            return
         from_target = (m.get_srcSystem(), m.get_srcComponent()) == self.target
         if ty == "HEARTBEAT" and m.get_srcComponent() == 1:
             self.heartbeats.append((t, m))
@@ -138,7 +153,17 @@ class Session:
         self.arrivals.setdefault(ty, []).append(t)
         self.latest[ty] = m
         if ty == "STATUSTEXT":
-            self.texts.append((t, _text(m)))
+            sid, chunk = int(getattr(m, "id", 0) or 0), int(getattr(m, "chunk_seq", 0) or 0)
+            if not sid:
+                self.texts.append((t, _text(m)))
+                return
+            parts = self._chunks.setdefault(sid, [])  # a text in 50-character chunks (PX4): kept once whole
+            if chunk == 0:
+                parts.clear()
+            raw = m.text.decode(errors="replace") if isinstance(m.text, bytes) else m.text
+            parts.append(raw.split("\x00", 1)[0])
+            if len(parts[-1]) < 50:
+                self.texts.append((t, "".join(self._chunks.pop(sid)).strip()))
         elif ty == "COMMAND_ACK":
             self.acks.append(m)
         elif ty == "NAMED_VALUE_INT":
@@ -146,6 +171,8 @@ class Session:
             self.named[name.rstrip("\x00")] = int(m.value)
         elif ty == "PARAM_VALUE":
             self.param_values.append((t, m))
+        elif ty == "SYS_STATUS":
+            self.sys_status.append((t, m))
 
     def pump(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
         """Read for ``seconds`` (or until ``until()``), sending our HEARTBEAT at 1 Hz and
@@ -185,6 +212,7 @@ class Session:
             raise ConformanceError(f"no autopilot HEARTBEAT on {self.url} within {timeout_s:g} s")
         m = hb[0]
         self.target = (m.get_srcSystem(), m.get_srcComponent())
+        self.flavour = "px4" if m.autopilot == mavlink.MAV_AUTOPILOT_PX4 else "ardupilot"
         return m
 
     def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> Optional[int]:
@@ -211,6 +239,9 @@ class Session:
         return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz if hz > 0 else -1)
 
     def set_mode(self, name: str) -> Optional[int]:
+        if self.flavour == "px4":
+            return self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                                *_mode_table.do_set_mode_params("px4", name, bool(self.armed())))
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ARDUCOPTER_MODES[name])
 
     def next_heartbeat(self, after: float, timeout_s: float = 2.5):
@@ -447,16 +478,21 @@ STEPS: tuple[tuple[str, Callable[[Session], dict]], ...] = (
 )
 
 
-def run(url: str, *, discover_timeout_s: float = 15.0, log: Callable[[str], None] = lambda s: None) -> dict:
+def run(url: str, *, discover_timeout_s: float = 15.0, log: Callable[[str], None] = lambda s: None,
+        steps: Optional[tuple] = None, before: Optional[Callable[[Session], None]] = None) -> dict:
     """Run every step against the vehicle on ``url``; the observations (``completed`` True
-    when every step ran; a step that raised is recorded under ``errors``)."""
+    when every step ran; a step that raised is recorded under ``errors``). ``steps``:
+    :data:`STEPS` (ArduPilot's script) unless given (tests/conformance_px4.py has PX4's);
+    ``before(session)`` runs after the discovery (e.g. waiting for pre-arm checks)."""
     s = Session(url, log)
     t_start = time.monotonic()
     obs: dict = {"_url": url}
     errors: dict = {}
     try:
         obs["discover"] = _discover(s, discover_timeout_s)
-        for name, step in STEPS:
+        if before is not None:
+            before(s)
+        for name, step in (STEPS if steps is None else steps):
             t = time.monotonic()
             try:
                 obs[name] = step(s)

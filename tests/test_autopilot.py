@@ -30,16 +30,29 @@ def _run(v, until_s, feed=None, every=20):
         v.step()
 
 
-def test_offboard_needs_a_fresh_setpoint():
+def test_offboard_needs_a_fresh_setpoint_in_the_air():
+    """PX4 v1.17 selects OFFBOARD while disarmed without setpoints (arming is refused then);
+    armed, the switch needs a setpoint fresher than COM_OF_LOSS_T."""
     v = _vehicle()
     ap, st = v.ap, v.state_in()
+    assert ap.cmd_set_mode(0.0, "OFFBOARD", st)[0] == apm.ACCEPTED
+    res, why = ap.cmd_arm(0.0, True, False, st)
+    assert res == apm.TEMPORARILY_REJECTED and why == "Arming denied: Resolve system health failures first " \
+                                                       "(No offboard signal)"
+    ap.cmd_set_mode(0.0, "HOLD", st)
+    assert ap.cmd_arm(0.0, True, False, st)[0] == apm.ACCEPTED
     assert ap.cmd_set_mode(0.0, "OFFBOARD", st)[0] == apm.TEMPORARILY_REJECTED
     assert ap.on_attitude_target(0.0, 1, 1, 128, LEVEL, (0, 0, 0), 0.5)
     # fresher than COM_OF_LOSS_T = 1.0 s: accepted (no warm-up demanded, MAVSDK sends the mode 2 ms later)
     assert ap.cmd_set_mode(0.002, "OFFBOARD", st)[0] == apm.ACCEPTED
     ap.cmd_set_mode(0.01, "HOLD", st)
     assert ap.cmd_set_mode(1.01, "OFFBOARD", st)[0] == apm.TEMPORARILY_REJECTED  # 1.01 s old
-    assert ap.cmd_set_mode(0.0, "MISSION", st)[0] == apm.DENIED  # not a mode the bundled vehicle has
+    assert ap.cmd_set_mode(1.01, "POSCTL", st)[0] == apm.TEMPORARILY_REJECTED  # no manual control
+    assert ap.cmd_set_mode(1.01, "MISSION", st)[0] == apm.TEMPORARILY_REJECTED  # no mission to fly
+    assert ap.cmd_set_mode(1.01, "ACRO", st)[0] == apm.DENIED  # not a mode the bundled vehicle has
+    assert ap.cmd_set_mode(1.1, "HOLD", st)[0] == apm.ACCEPTED and ap.cmd_arm(1.1, False, False, st)[0] == 0
+    ap.cmd_set_mode(1.2, "LAND", st)
+    assert ap.cmd_arm(1.2, True, False, st)[0] == apm.TEMPORARILY_REJECTED  # PX4 does not arm in LAND
 
 
 def test_rejections_are_counted_and_never_become_the_setpoint():
@@ -86,37 +99,89 @@ def test_ardupilot_partial_rates_rejected_px4_accepts():
     assert ard.on_attitude_target(0.0, 1, 1, 128, LEVEL, (0.1, 0.0, 0.0), 0.5)
 
 
-def test_px4_stream_loss_hold_then_land_then_disarm_timings():
-    v = _vehicle("px4")
+def _offboard_flight(*sets, manual=False, lose_at=1.5):
+    """The PX4 flavour armed in OFFBOARD on rate setpoints that climb, until ``lose_at``."""
+    v = _vehicle("px4", *sets)
     ap = v.ap
-    ap.params.set("SIM_FS_LAND_T", 2.0)
     ap.on_attitude_target(0.0, 1, 1, 128, LEVEL, (0, 0, 0), 0.75)
     ap.cmd_set_mode(0.0, "OFFBOARD", v.state_in())
     assert ap.cmd_arm(0.0, True, False, v.state_in())[0] == apm.ACCEPTED
     last = {"t": 0.0}
 
     def feed(v):
-        if v.t <= 1.5:
-            ap.on_attitude_target(v.t, 1, 1, 128, LEVEL, (0, 0, 0), 0.75)
+        if v.t <= lose_at:
+            ap.on_attitude_target(v.t, 1, 1, 128, LEVEL, (0, 0, 0), 0.75 if v.t < 1.2 else 0.63)
             last["t"] = v.t
+        if manual:
+            ap.on_manual_control(v.t, 1)
+    return v, ap, last, feed
+
+
+# COM_OBL_RC_ACT -> the mode after the offboard loss (no pilot; with a pilot's MANUAL_CONTROL)
+OBL_EXPECTED = {0: ("RTL", "POSCTL"), 1: ("RTL", "ALTCTL"), 2: ("RTL", "STABILIZED"), 3: ("RTL", "RTL"),
+                4: ("LAND", "LAND"), 5: ("HOLD", "HOLD"), 6: ("TERMINATION", "TERMINATION"),
+                7: ("OFFBOARD", "OFFBOARD")}
+
+
+@pytest.mark.parametrize("act", sorted(OBL_EXPECTED))
+@pytest.mark.parametrize("manual", [False, True])
+def test_px4_offboard_loss_follows_com_obl_rc_act_and_the_fallback_chain(act, manual):
+    v, ap, last, feed = _offboard_flight(manual=manual)
+    ap.params.set("COM_OBL_RC_ACT", act)
     _run(v, 1.5 + 1.0 - 0.01, feed)
-    assert ap.mode == "OFFBOARD" and v.truth().pos_ned_m[2] < -1.0  # climbed
-    _run(v, 1.5 + 1.0 + 0.01)
-    assert ap.mode == "HOLD"
-    ev = [e for e in v.drain_events() if e.kind == "mode"]
-    assert ev[-1].data["new"] == "HOLD"
+    assert ap.mode == "OFFBOARD" and ap.armed and v.truth().pos_ned_m[2] < -1.0  # climbed
+    _run(v, 1.5 + 1.0 + 0.01, feed)
+    assert ap.mode == OBL_EXPECTED[act][manual], ap.mode
+    fs = [e for e in v.drain_events() if e.kind == "failsafe"][-1]
     # the switch happens on the first control tick after COM_OF_LOSS_T (250 Hz ticks)
-    assert ev[-1].t_s - last["t"] == pytest.approx(1.0, abs=0.005)
-    # disarming in the air needs the force
-    assert ap.cmd_arm(v.t, False, False, v.state_in())[0] == apm.DENIED
-    t_hold = ev[-1].t_s
-    _run(v, t_hold + 2.0 + 0.01)
-    assert ap.mode == "LAND"
-    z_land = v.truth().pos_ned_m[2]
-    _run(v, v.t + 60.0)
-    assert not ap.armed and v.truth().on_ground  # landed, then COM_DISARM_LAND
-    disarm = [e for e in v.drain_events() if e.kind == "disarm"][0]
-    assert "auto-disarm" in disarm.text and z_land < -1.0
+    assert fs.t_s - last["t"] == pytest.approx(1.0, abs=0.005)
+    action = {"RTL": "RTL", "LAND": "Land", "HOLD": "Hold", "POSCTL": "Position mode", "ALTCTL": "Altitude mode",
+              "STABILIZED": "Stabilized mode", "TERMINATION": "terminate", "OFFBOARD": "disarm"}
+    assert fs.text == f"Failsafe activated: switching to {action[OBL_EXPECTED[act][manual]]}"
+    assert ap.armed == (act not in (6, 7))  # terminate and disarm cut the motors in the air
+
+
+def test_px4_manual_control_counts_only_as_com_rc_in_mode_says():
+    for rc_in_mode, mode in ((1, "POSCTL"), (3, "POSCTL"), (0, "RTL"), (4, "RTL")):
+        v, ap, last, feed = _offboard_flight("sim.duration_s=10", manual=True)
+        ap.params.set("COM_RC_IN_MODE", rc_in_mode)
+        _run(v, 2.51, feed)
+        assert ap.mode == mode, (rc_in_mode, ap.mode)
+
+
+def test_px4_rtl_returns_home_lands_disarms_and_shows_the_users_mode_again():
+    v, ap, last, feed = _offboard_flight()
+    tilt = [math.cos(0.1), 0, math.sin(0.1), 0]  # pitch forward: away from home
+    _run(v, 3.0, lambda v: ap.on_attitude_target(v.t, 1, 1, 7, tilt if v.t > 1.0 else LEVEL, (0, 0, 0), 0.66))
+    away = v.truth().pos_ned_m.copy()
+    assert math.hypot(away[0], away[1]) > 1.0 and ap.mode == "OFFBOARD"
+    _run(v, 4.01)
+    assert ap.mode == "RTL"
+    texts = [e.text for e in v.drain_events() if e.kind == "text"]
+    assert texts[0].startswith("RTL: start return at ")
+    _run(v, 40.0)
+    tr = v.truth()
+    assert not ap.armed and tr.on_ground and math.hypot(tr.pos_ned_m[0], tr.pos_ned_m[1]) < 0.5
+    # disarming clears the failsafe: the user's mode again, as the real SITL shows it
+    assert ap.mode == "OFFBOARD"
+    ev = v.drain_events()
+    assert "RTL: land at destination" in [e.text for e in ev if e.kind == "text"]
+    assert any(e.kind == "disarm" and "auto-disarm" in e.text for e in ev)
+
+
+def test_px4_fallback_is_cleared_by_setpoints_or_a_commanded_mode():
+    v, ap, last, feed = _offboard_flight()
+    _run(v, 2.6, feed)
+    assert ap.mode == "RTL"
+    ap.on_attitude_target(v.t, 1, 1, 128, LEVEL, (0, 0, 0), 0.63)
+    _run(v, v.t + 0.01)
+    assert ap.mode == "OFFBOARD"  # the offboard signal is back: PX4 clears the mode fallback
+    _run(v, v.t + 1.1)
+    assert ap.mode == "RTL"
+    assert ap.cmd_set_mode(v.t, "LAND", v.state_in())[0] == apm.ACCEPTED  # a user takeover
+    ap.on_attitude_target(v.t, 1, 1, 128, LEVEL, (0, 0, 0), 0.63)
+    _run(v, v.t + 0.1)
+    assert ap.mode == "LAND" and ap.fallback is None
 
 
 def test_ardupilot_guid_options_thrust_semantics():
@@ -148,7 +213,7 @@ def test_ardupilot_guid_timeout_levels_and_holds_climb_rate():
     _run(v, 9.0)
     tr = v.truth()
     assert abs(tr.vel_ned_m_s[2]) < 0.1 and abs(tr.q_wxyz[1]) < 0.01  # level, zero climb
-    _run(v, 2.0 + 3.0 + 10.0 + 0.02)  # SIM_FS_LAND_T = 10 s
+    _run(v, 2.0 + 3.0 + 10.0 + 0.02)  # SIM_FS_LAND_T = 10 s (the ArduPilot flavour's)
     assert ap.mode == "LAND"
 
 

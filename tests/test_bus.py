@@ -476,7 +476,7 @@ def test_nothing_listening_is_one_line_exit_2():
 def test_fleet_of_three(tmp_path):
     rc, out, err = _finish(_popen("offboard", "fleet", "--vehicles", "3", "--duration", "15", "--json",
                                   "--out", str(tmp_path)), 150)
-    assert rc == 0, err[-3000:]
+    assert rc == 0, (err[-3000:], out[-3000:])
     res = json.loads(out)
     rows = res["vehicles"]
     assert [r["vehicle"] for r in rows] == [1, 2, 3] and res["all_ok"]

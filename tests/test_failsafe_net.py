@@ -2,9 +2,9 @@
 time, both always terminated):
 
 - killing the controller (SIGKILL, so no Ctrl-C path runs) mid-flight makes the vehicle
-  fail safe on its own: HOLD within COM_OF_LOSS_T (1 s) + one heartbeat, LAND later
-  (the bundled vehicle's SIM_FS_LAND_T, 10 s), seen by an independent pymavlink listener
-  and in the vehicle's own vehicle.jsonl;
+  fail safe on its own as PX4 does (COM_OBL_RC_ACT 0, no manual control: RTL) within
+  COM_OF_LOSS_T (1 s) + one heartbeat; RTL lands it at home and it disarms, seen by an
+  independent pymavlink listener and in the vehicle's own vehicle.jsonl;
 - a stale link (the vehicle SIGSTOPped for longer than safety.stale_after_s) stops the
   controller's setpoints: it goes to FAILSAFE ("telemetry stale") and sends no command
   while nothing fresh arrives, rather than flying on the last state.
@@ -36,7 +36,7 @@ SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,
          "--set", "mission.takeoff_time_min_s=2", "--set", "mission.takeoff_settle_s=0.5"]
 COM_OF_LOSS_T = 1.0
 HEARTBEAT_S = 1.0
-PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_RTL = (4 << 16) | (5 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
 PX4_OFFBOARD = 6 << 16
 
@@ -101,33 +101,39 @@ def test_sigkill_of_the_controller_makes_the_vehicle_fail_safe(vehicle):
         _reap(p)
     # our own listener on the port the vehicle sends to (free now that the controller is dead)
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254, source_component=190)
-    seen: list[tuple[float, int]] = []  # (seconds after the kill, custom_mode)
+    seen: list[tuple[float, int, bool]] = []  # (seconds after the kill, custom_mode, armed)
     try:
-        deadline = t_kill + COM_OF_LOSS_T + 10.0 + 4.0  # + SIM_FS_LAND_T + slack
+        deadline = t_kill + COM_OF_LOSS_T + 15.0  # RTL from 1 m: about 4.5 s to disarmed
         while time.monotonic() < deadline:
             m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
             if m is None or m.get_srcComponent() != 1:
                 continue
-            seen.append((time.monotonic() - t_kill, int(m.custom_mode)))
-            if m.custom_mode == PX4_LAND:
+            seen.append((time.monotonic() - t_kill, int(m.custom_mode), bool(m.base_mode & 128)))
+            if not seen[-1][2]:
                 break
     finally:
         conn.close()
     assert seen, "no HEARTBEAT from the vehicle after the kill"
-    hold = [t for t, cm in seen if cm == PX4_HOLD]
-    assert hold, f"vehicle never went to HOLD: {seen}"
+    rtl = [t for t, cm, _ in seen if cm == PX4_RTL]
+    assert rtl, f"vehicle never went to RTL: {seen}"
     # PX4 falls back after COM_OF_LOSS_T; the listener sees it at the next heartbeat at the latest
-    assert hold[0] <= COM_OF_LOSS_T + HEARTBEAT_S + 0.3, seen
-    assert any(cm == PX4_LAND for t, cm in seen), f"no LAND after the failsafe hold: {seen}"
+    assert rtl[0] <= COM_OF_LOSS_T + HEARTBEAT_S + 0.3, seen
+    assert not seen[-1][2], f"RTL did not land and disarm: {seen}"
     stop_vehicle(vproc)
-    ev = [r for r in _jsonl(tmp / "vehicle" / "vehicle.jsonl") if r["type"] == "event"]
+    rows = _jsonl(tmp / "vehicle" / "vehicle.jsonl")
+    ev = [r for r in rows if r["type"] == "event"]
     modes = [(r["t"], r["data"]["new"], r["data"]["reason"]) for r in ev if r["kind"] == "mode"]
-    i_off = max(i for i, m in enumerate(modes) if m[1] == "OFFBOARD")
+    i_off = max(i for i, m in enumerate(modes) if m[1] == "OFFBOARD" and "failsafe cleared" not in m[2])
     after = modes[i_off + 1:]
-    assert [m[1] for m in after[:2]] == ["HOLD", "LAND"], modes
+    # RTL, and once disarmed the user's mode again (the real PX4 SITL shows OFFBOARD then)
+    assert [m[1] for m in after[:2]] == ["RTL", "OFFBOARD"], modes
     assert "offboard setpoint lost" in after[0][2] and "COM_OF_LOSS_T" in after[0][2]
     fs = [r for r in ev if r["kind"] == "failsafe"]
     assert fs and COM_OF_LOSS_T <= fs[0]["data"]["age_s"] <= COM_OF_LOSS_T + 0.1, fs
+    assert fs[0]["text"] == "Failsafe activated: switching to RTL" and fs[0]["data"]["chain"] == \
+        ["POSCTL", "ALTCTL", "STABILIZED", "RTL"]
+    truth = [r for r in rows if r["type"] == "truth"][-1]
+    assert truth["on_ground"] and abs(truth["pos"][0]) < 0.5 and abs(truth["pos"][1]) < 0.5
 
 
 def test_stale_link_stops_the_controllers_setpoints(vehicle):

@@ -1,7 +1,9 @@
 """Fault scenarios over real UDP (offboard.faults): vehicle and controller as subprocesses,
 the lossy relay between them; each asserts what the vehicle ends in (its own
-vehicle.jsonl) and how fast (HEARTBEATs tapped off the relay). Allowed end states: HOLD,
-LAND, landed and disarmed (or never armed)."""
+vehicle.jsonl) and how fast (HEARTBEATs tapped off the relay). Allowed end states: the safe
+end modes (offboard.modes.safe_end_modes: HOLD, LAND, RTL for PX4), landed and disarmed (or
+never armed). The bundled PX4 flavour's offboard loss is PX4's: COM_OBL_RC_ACT 0 without
+manual control falls back to AUTO.RTL (sim_bridge.px4)."""
 
 from __future__ import annotations
 
@@ -18,11 +20,12 @@ def _allowed(oc: F.Outcome) -> None:
     assert oc.allowed, f"{oc.name}: vehicle ended {oc.end_state!r} (armed {oc.end_armed}, mode {oc.end_mode})"
     assert oc.vehicle_end, "the vehicle did not log its end (killed?)"
     for _, mode, _ in oc.vehicle_modes:
-        assert mode in ("HOLD", "OFFBOARD", "LAND", "TAKEOFF", "POSCTL"), oc.vehicle_modes
+        assert mode in ("HOLD", "OFFBOARD", "LAND", "TAKEOFF", "RTL"), oc.vehicle_modes
 
 
 SINGLE = {  # longest first; two at a time (four processes on this 2-core machine)
     "cut_5s": lambda d: F.cut(5.0, workdir=d),
+    "setpoints_cut_5s": lambda d: F.setpoint_cut(5.0, workdir=d),
     "loss_30": lambda d: F.lossy(workdir=d),
     "cut_0.5s": lambda d: F.cut(0.5, stale_after_s=0.8, workdir=d),
     "motor": lambda d: F.motor(workdir=d),
@@ -61,14 +64,37 @@ def test_cut_of_half_a_second_the_flight_continues(runs):
     assert oc.fig["pos_rmse_settled_m"] < 0.05
 
 
-def test_cut_of_five_seconds_vehicle_holds_and_controller_fails_safe(runs):
+def _rtl_after_offboard(oc: F.Outcome) -> None:
+    """PX4's fallback: RTL after COM_OF_LOSS_T, never a LAND asked for over it; once RTL has
+    landed and disarmed, the user's mode (OFFBOARD) shows again, as on the real SITL."""
+    rtl = oc.first_mode_after_fault("RTL")
+    assert rtl is not None and rtl <= F.COM_OF_LOSS_T + F.HEARTBEAT_S + 0.3, oc.modes
+    i_off = [m for _, m, _ in oc.vehicle_modes].index("OFFBOARD")
+    after = oc.vehicle_modes[i_off + 1:]
+    assert after[0][1] == "RTL" and "COM_OF_LOSS_T" in after[0][2], oc.vehicle_modes
+    assert "LAND" not in [m for _, m, _ in after], oc.vehicle_modes
+
+
+def test_cut_of_five_seconds_vehicle_returns_and_controller_fails_safe(runs):
+    """The controller fails safe on stale telemetry and asks for LAND once (lost in the
+    cut); PX4's own failsafe takes the vehicle to RTL, which lands it near home. With the
+    link back the controller learns the mode before asking anything: RTL, or already
+    landed and disarmed (RTL from 1 m takes about 4.5 s here)."""
     oc = _get(runs, 'cut_5s')
     _allowed(oc)
     assert oc.controller_rc == 1 and oc.exit_reason.startswith("telemetry stale"), oc.exit_reason
-    hold = oc.first_mode_after_fault("HOLD")
-    assert hold is not None and hold <= F.COM_OF_LOSS_T + F.HEARTBEAT_S + 0.3, oc.modes
-    fs = [m for m in oc.vehicle_modes if m[1] == "HOLD" and "COM_OF_LOSS_T" in m[2]]
-    assert fs, oc.vehicle_modes
+    assert oc.exit_reason.endswith(("; vehicle in AUTO.RTL, left to the autopilot", "; vehicle disarmed")), \
+        oc.exit_reason
+    _rtl_after_offboard(oc)
+    assert oc.end_state == "disarmed" and oc.end_on_ground
+
+
+def test_setpoints_cut_the_vehicles_rtl_ends_the_flight_without_a_fight(runs):
+    oc = _get(runs, 'setpoints_cut_5s')
+    _allowed(oc)
+    assert oc.controller_rc == 1 and oc.exit_reason == (
+        "the autopilot switched from OFFBOARD to AUTO.RTL; vehicle in AUTO.RTL, left to the autopilot"), oc.exit_reason
+    _rtl_after_offboard(oc)
 
 
 def test_thirty_percent_loss_with_duplicates_and_reordering(runs):
@@ -136,9 +162,9 @@ def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
         outcomes = list(ex.map(one, F.MISSION_PHASES))
     for phase, oc in zip(F.MISSION_PHASES, outcomes):
         _allowed(oc)
-        if phase in ("LAND", "DISARM") and (not oc.fig or oc.exit_reason == "landed"):
-            # the signal came as the flight ended: past the loop (putting back what the flight
-            # changed on the vehicle), Ctrl-C just stops the program
+        if phase in ("LAND", "DISARM") and (not oc.fig or (oc.controller_rc == 0 and oc.exit_reason == "landed")):
+            # the signal came as the flight ended (DISARM lasts one HEARTBEAT or less): past the
+            # loop, Ctrl-C just stops the program, or it came after the result was out
             assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
             continue
         assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)

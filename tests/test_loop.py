@@ -454,3 +454,122 @@ def test_mission_ardupilot_uses_guided_and_land():
     m, acts = run_mission(veh)
     names = [modes.mode_from_do_set_mode("ardupilot", *c[2]) for c in veh.commands if c[1] == MAV_CMD_DO_SET_MODE]
     assert names == ["GUIDED", "LAND"] and acts[-1].exit_code == 0
+
+
+# --- the vehicle's own failsafe (mission.autopilot_failsafe) -------------------------------------
+
+def _mode_cmds(veh, after=0.0):
+    return [(t, modes.mode_from_do_set_mode(veh.flavour, *p[:3])) for t, c, p in veh.commands
+            if c == MAV_CMD_DO_SET_MODE and t >= after]
+
+
+def _autopilot_switches(at_s, to):
+    def inject(now, m):
+        if m.phase == Phase.FLY and now >= at_s and not getattr(inject, "done", False):
+            inject.done, inject.t = True, now
+            inject.veh.mode = to
+        return {}
+    return inject
+
+
+@pytest.mark.parametrize("flavour,mode,said", [("px4", "RTL", "AUTO.RTL"), ("px4", "LAND", "AUTO.LAND"),
+                                               ("px4", "HOLD", "AUTO.LOITER"), ("ardupilot", "SMART_RTL", "SMART_RTL"),
+                                               ("px4", "POSCTL", "POSCTL (a pilot mode), left to the pilot")])
+def test_mission_vehicle_leaving_offboard_on_its_own_ends_the_flight_without_a_fight(flavour, mode, said):
+    veh = FakeVehicle(flavour=flavour)
+    inject = _autopilot_switches(8.0, mode)
+    inject.veh = veh
+    m, acts = run_mission(veh, duration=30.0, inject=inject)
+    off = modes.offboard_mode(flavour)
+    assert acts[-1].exit_code == 1 and acts[-1].reason.startswith(
+        f"the autopilot switched from {off} to {modes.long_name(flavour, mode)}; vehicle in {said}"), acts[-1].reason
+    assert _mode_cmds(veh, after=8.0) == [] and veh.mode == mode
+    assert acts[-1].phase == Phase.FAILSAFE and acts[-2].phase == Phase.FLY  # no request in between
+    t_switch = next(i for i, a in enumerate(acts) if a.phase == Phase.FAILSAFE) * 0.01
+    assert inject.t + 0.2 - 1e-9 <= t_switch <= inject.t + 0.22  # LEFT_OFFBOARD_CONFIRM_S: a reboot's error first
+
+
+def test_mission_a_reboot_into_hold_is_ours_to_fail_safe_not_the_autopilots_choice():
+    """The reboot's HOLD heartbeat comes a cycle before its clock step: the error wins and LAND is asked."""
+    veh = FakeVehicle()
+    st: dict = {}
+
+    def inject(now, m):
+        if m.phase == Phase.FLY and now >= 8.0:
+            veh.mode = "HOLD"
+            st.setdefault("t", now)
+            if now >= st["t"] + 0.02:
+                return {"error": "vehicle rebooted (its boot clock went back): failing safe"}
+        return {}
+
+    m, acts = run_mission(veh, duration=30.0, inject=inject)
+    assert acts[-1].reason == "vehicle rebooted (its boot clock went back): failing safe; vehicle in LAND"
+
+
+def test_mission_override_asks_for_land_over_the_autopilots_rtl():
+    veh = FakeVehicle()
+    inject = _autopilot_switches(8.0, "RTL")
+    inject.veh = veh
+    m, acts = run_mission(veh, MissionParams(autopilot_failsafe="override"), duration=30.0, inject=inject)
+    assert [n for _, n in _mode_cmds(veh, after=8.0)] == ["LAND"] and veh.mode == "LAND"
+    assert acts[-1].reason == "the autopilot switched from OFFBOARD to AUTO.RTL; vehicle in LAND"
+
+
+def test_mission_own_failsafe_keeps_an_rtl_but_lands_a_hold():
+    """Our failsafe (a guard) finds the vehicle in RTL: nothing asked; in HOLD (not where a
+    flight ends by itself, and not the autopilot's switch in flight): LAND asked."""
+    for mode, land_asked in (("RTL", False), ("HOLD", True)):
+        veh = FakeVehicle()
+
+        def inject(now, m, veh=veh, mode=mode):
+            if m.phase == Phase.FLY and now > 8.0:
+                veh.mode = mode
+                return {"error": "geofence"}
+            return {}
+
+        m, acts = run_mission(veh, duration=30.0, inject=inject)
+        assert ([n for _, n in _mode_cmds(veh, after=8.0)] == ["LAND"]) == land_asked, (mode, veh.commands[-3:])
+        assert acts[-1].reason == ("geofence; vehicle in LAND" if land_asked
+                                   else "geofence; vehicle in AUTO.RTL, left to the autopilot"), acts[-1].reason
+
+
+def test_mission_after_a_long_stale_stretch_px4_learns_its_mode_before_asking():
+    """Link cut for 5 s in FLY: the controller fails safe on stale telemetry and asks for LAND
+    once (lost); PX4 goes to RTL 1 s into the cut on its own (COM_OF_LOSS_T); from then on
+    nothing is sent, neither a mode request nor a setpoint (which would take PX4 back into
+    OFFBOARD); the link back, the mode is seen at the next HEARTBEAT (0.6 s later) and kept."""
+    veh = FakeVehicle()
+    st: dict = {}
+
+    def inject(now, m):
+        if m.phase == Phase.FLY:
+            st.setdefault("t0", now + 1.0)
+        t0 = st.get("t0")
+        if t0 is None or now < t0:
+            return {}
+        if now < t0 + 5.0:
+            veh.ignore_modes = ("LAND",)  # requests are lost
+            if now >= t0 + 1.0:
+                veh.mode = "RTL"
+            return {"fresh": False, "mode": "OFFBOARD"}
+        veh.ignore_modes = ()
+        return {"mode": "OFFBOARD"} if now < t0 + 5.6 else {}  # fresh state again, the HEARTBEAT not yet
+
+    m, acts = run_mission(veh, duration=30.0, inject=inject)
+    t0 = st["t0"]
+    assert acts[-1].reason == "telemetry stale; vehicle in AUTO.RTL, left to the autopilot", acts[-1].reason
+    sent = _mode_cmds(veh, after=t0)
+    assert len(sent) == 1 and sent[0][0] < t0 + 1.0 and veh.mode == "RTL"
+    quiet = [a for i, a in enumerate(acts) if i * 0.01 >= t0 + 1.0]
+    assert quiet and all(a.command is None and a.setpoint == Setpoint.NONE for a in quiet)
+
+
+def test_mission_link_never_back_is_left_to_the_vehicles_failsafe():
+    veh = FakeVehicle()
+    p = MissionParams(command_retries=2, command_timeout_s=0.5)
+    m, acts = run_mission(veh, p, duration=30.0,
+                          inject=lambda now, m: {"fresh": False, "mode": "OFFBOARD"} if now > 7.0 else {})
+    assert acts[-1].reason.startswith("telemetry stale; no telemetry for 1.5") and \
+        acts[-1].reason.endswith("s: left to the vehicle's own failsafe"), acts[-1].reason
+    sent = _mode_cmds(veh, after=7.0)  # requests within PX4_OFFBOARD_LOSS_S of the last fresh state, then none
+    assert len(sent) == 2 and all(t < 7.0 + 1.0 for t, _ in sent), sent

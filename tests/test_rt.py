@@ -122,3 +122,17 @@ def test_set_process_fifo_sets_every_thread_of_another_process():
         p.kill()
         p.wait(5)
     assert set_process_fifo(p.pid, 10) is False  # gone: nothing to change, no exception
+
+
+def test_auto_realtime_only_when_each_loop_has_a_cpu():
+    """More SCHED_FIFO loops than CPUs: the kernel's RT throttling would stall them all at
+    once, so ``auto`` falls back to normal scheduling and says why."""
+    import os
+
+    from offboard.cli_fly import realtime_priorities
+
+    said = []
+    cpus = len(os.sched_getaffinity(0))
+    assert realtime_priorities("auto", said.append, processes=cpus + 1) == (0, 0)
+    assert len(said) == 1 and f"{cpus + 1} real-time loops would share {cpus} CPUs" in said[0]
+    assert realtime_priorities("off", said.append, processes=1) == (0, 0) and len(said) == 1

@@ -17,6 +17,7 @@ pytestmark = pytest.mark.network
 
 PX4_OFFBOARD = 6 << 16
 PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_RTL = (4 << 16) | (5 << 24)
 APM_GUIDED, APM_LAND = 4, 9
 
 
@@ -51,18 +52,21 @@ def _counters(c, names, timeout=5.0) -> dict:
     return got
 
 
-def test_px4_offboard_refused_before_any_setpoint(sim_vehicle, mav_client):
+def test_px4_offboard_without_setpoints_is_selectable_disarmed_but_not_armable(sim_vehicle, mav_client):
+    """As PX4 v1.17 (tests/conformance_px4.py): the mode is selected, arming in it is refused."""
     v = sim_vehicle(speed=2.0)
     c = mav_client(v.port)
     hb = c.discover()
     assert hb.autopilot == ml.MAV_AUTOPILOT_PX4 and hb.type == ml.MAV_TYPE_QUADROTOR
     assert hb.custom_mode == PX4_HOLD and hb.base_mode & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    res = c.command(ml.MAV_CMD_DO_SET_MODE, 1, 6, 0)
-    assert res == ml.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 6, 0) == ml.MAV_RESULT_ACCEPTED
+    assert c.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ml.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.wait_text("Arming denied", 3.0).startswith("Arming denied: Resolve system health failures firs")
     assert c.command(31999) == ml.MAV_RESULT_UNSUPPORTED  # an unknown command is ACKed too
 
 
-def test_px4_offboard_climb_then_hold_on_stream_loss(sim_vehicle, mav_client):
+def test_px4_offboard_climb_then_rtl_on_stream_loss(sim_vehicle, mav_client):
+    """PX4's offboard loss with its defaults (COM_OBL_RC_ACT 0, no manual control): RTL."""
     v = sim_vehicle(speed=2.0)
     c = mav_client(v.port)
     c.discover()
@@ -83,15 +87,15 @@ def test_px4_offboard_climb_then_hold_on_stream_loss(sim_vehicle, mav_client):
     hb = c.wait("HEARTBEAT", lambda m: m.custom_mode != PX4_OFFBOARD, 5.0)
     c.wait("ATTITUDE", timeout=1.0)
     t_hold = _boot_s(c)  # an upper bound of the vehicle time of the switch
-    assert hb.custom_mode == PX4_HOLD
+    assert hb.custom_mode == PX4_RTL
     # COM_OF_LOSS_T = 1.0 s plus one heartbeat period at most (the switch itself sends one)
-    print(f"stream stop -> HOLD seen: {t_hold - t_stop:.3f} s (vehicle clock)")
+    print(f"stream stop -> RTL seen: {t_hold - t_stop:.3f} s (vehicle clock)")
     assert 0.9 <= t_hold - t_stop <= 1.0 + 1.0, (t_stop, t_hold)
-    assert "HOLD" in c.wait_text("COM_OF_LOSS_T", 3.0)
+    assert c.wait_text("Failsafe activated", 3.0) == "Failsafe activated: switching to RTL"
     v.stop()
     events = [r for r in v.jsonl() if r["type"] == "event" and r["kind"] == "mode"]
     loss = [e for e in events if "failsafe" in e["text"]]
-    assert len(loss) == 1 and loss[0]["data"]["new"] == "HOLD"
+    assert len(loss) == 1 and loss[0]["data"]["new"] == "RTL"
     # the .tlog has what was sent and what was received, and reads back with mavutil
     tl = mavutil.mavlink_connection(str(v.log_dir / "vehicle.tlog"))
     kinds = set()
@@ -118,8 +122,9 @@ def test_bad_setpoints_rejected_and_counted(sim_vehicle, mav_client):
         got.update(_counters(c, names, 2.0))
     assert {n: got.get(n) for n in names} == {"REJ_NAN": 1, "REJ_QNORM": 1, "REJ_TARGET": 1, "REJ_MASK": 1,
                                               "REJ_GROUP": 1, "SP_OK": 0}
-    # rejected setpoints are no proof of life: OFFBOARD still refused
-    assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 6, 0) == ml.MAV_RESULT_TEMPORARILY_REJECTED
+    # rejected setpoints are no proof of life: arming in OFFBOARD still refused
+    assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 6, 0) == ml.MAV_RESULT_ACCEPTED
+    assert c.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ml.MAV_RESULT_TEMPORARILY_REJECTED
     v.stop()
     end = [r for r in v.jsonl() if r["type"] == "end"][0]
     assert end["counters"]["nonfinite"] == 1 and end["accepted"] == 0
