@@ -1,4 +1,4 @@
-# Practical defaults: the paper's laws with the documented extensions on (design/CONTROL.md):
+# Practical defaults: the paper's laws with the documented extensions on (docs/control.md):
 # exact backstepping law (D5 option), adaptive bias (D11), thrust projection (D13), C1 switch
 # (D6), tanh boundary layer (D7), clamps and dead zones (D8), rotor limits and motor lag.
 extends: paper.yaml
@@ -28,7 +28,7 @@ attitude:
   switch: tanh                     # D7
   phi: 0.1
   gamma1: 2.0                      # lower than Table 3: the manifold must be reachable
-  gamma2: 6.0                      #   with the rotors' torque (see README, "Tuning")
+  gamma2: 6.0                      #   with the rotors' torque (docs/control.md, "Presets and tuning")
   mu1: 3.0
   yaw_gain_scale: 0.2              # yaw authority is ~20 times weaker than roll/pitch
   K_hat0: [0.5, 0.5, 0.5]

@@ -1,5 +1,5 @@
 # The paper's scenario and laws (Shevidi & Hashim 2024, Table 3 and Section VI), as written
-# in design/CONTROL.md. Values the paper leaves open are marked "chosen".
+# in docs/control.md. Values the paper leaves open are marked "chosen".
 gravity_m_s2: 9.8                  # Table 3
 vehicle: vehicles/paper_3kg.yaml
 

@@ -1,5 +1,5 @@
 """`offboard compare`: every controller on every scenario of a scenario file, same seed, one
-table (issue 5). An edge module, like the CLI: it brings the controllers and the in-process
+table. An edge module, like the CLI: it brings the controllers and the in-process
 simulator (``sim_bridge.closed_loop``) together; the pure core never imports it.
 
 Figures per (scenario, controller), all computed here from the run's record so that they mean

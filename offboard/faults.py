@@ -1,7 +1,7 @@
 """Fault scenarios over real UDP: the bundled vehicle and ``offboard fly`` as subprocesses,
 a lossy relay (``offboard.relay``) between them, one fault each; what the vehicle ends in
 and how fast. ``offboard faults [--table] [--only NAME ...]`` runs them and prints the
-Markdown table of the README's "Security" section; ``tests/test_faults_net.py`` asserts
+Markdown table of docs/security.md, "Faults tried"; ``tests/test_faults_net.py`` asserts
 on the same :class:`Outcome`.
 
 The vehicle's end state comes from its own ``vehicle.jsonl`` (the last truth record: armed,

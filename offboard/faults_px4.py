@@ -17,8 +17,8 @@ instance of ``$OFFBOARD_SITL_INSTANCES``), started per scenario and always stopp
    scenario's folder (``sitl/px4.log``).
 
 What PX4 does on these faults, with its defaults on this SITL (COM_OF_LOSS_T 1 s,
-COM_OBL_RC_ACT 0 and no manual control, so its fallback chain ends in RTL): see the
-README's fault table; the bundled PX4 flavour follows the same chain (sim_bridge.px4).
+COM_OBL_RC_ACT 0 and no manual control, so its fallback chain ends in RTL): see
+the fault table of docs/security.md; the bundled PX4 flavour follows the same chain (sim_bridge.px4).
 """
 
 from __future__ import annotations

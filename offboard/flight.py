@@ -32,7 +32,7 @@ from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
 from offboard.types import ControlOutput, Reference
 
-# the `rates` output's attitude loop gain above which `fly` warns (README, "Presets and tuning":
+# the `rates` output's attitude loop gain above which `fly` warns (docs/control.md, "Presets and tuning":
 # Table 3's 38 rad/s made the bundled PX4-like rate loop oscillate by +-13 deg, 7.7 flies)
 RATE_LOOP_BANDWIDTH_RAD_S = 12.0
 
@@ -325,7 +325,7 @@ PX4_ACTUATOR_CONTROLS_REMOVED = (1, 14)  # the release that dropped SET_ACTUATOR
 
 def _px4_torque_check(version: Optional[tuple[int, int, int]], log) -> None:
     """The torque output is SET_ACTUATOR_CONTROL_TARGET, which PX4 ignores since 1.14
-    (design/MAVLINK.md): refuse it before anything is armed when the vehicle says it runs
+    (docs/autopilots.md): refuse it before anything is armed when the vehicle says it runs
     1.14 or newer; an unknown version is flown with a warning (the bundled vehicle reports
     1.13.3, the last release that took it)."""
     if version is None:
@@ -341,7 +341,7 @@ def _px4_torque_check(version: Optional[tuple[int, int, int]], log) -> None:
 
 def _thrust_semantics(link, flavour, output, allow_set, version, changes: VehicleChanges, log) -> bool:
     """ArduPilot: SET_ATTITUDE_TARGET.thrust is thrust only with GUID_OPTIONS bit 3 (8);
-    read it, set it when allowed, refuse to fly otherwise (design/MAVLINK.md). ArduCopter
+    read it, set it when allowed, refuse to fly otherwise (docs/autopilots.md). ArduCopter
     before 4.1 has no GUID_OPTIONS: thrust is always a climb rate there."""
     if flavour != "ardupilot" or output in ("torque", "position"):
         return False

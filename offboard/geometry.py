@@ -1,6 +1,6 @@
 """Quaternions, rotations and frame conversions (pure; no I/O).
 
-Convention for the whole project (design/CONTROL.md, "Conventions"):
+Convention for the whole project (docs/control.md, "Conventions"):
 Hamilton quaternions, scalar first ``q = [w, x, y, z]``, unit norm, rotating body (FRD)
 vectors into the world (NED): ``v_ned = R(q) v_frd``. ``R(q)`` is the paper's eq. (Rmatrix).
 ENU/FLU and ``[x, y, z, w]`` exist only through the named conversions at the bottom.

@@ -1,6 +1,6 @@
 """The MAVLink edge of the controller: URLs, a sans-I/O codec, telemetry, a thin transport.
 
-This is the only module of package ``offboard`` that imports pymavlink (design/ARCHITECTURE.md).
+This is the only module of package ``offboard`` that imports pymavlink (docs/architecture.md).
 Its four layers, each usable without the next:
 
 - :func:`parse_url` / :class:`LinkUrl`: the link URL in pymavlink's and MAVSDK's spellings.
@@ -16,7 +16,7 @@ Our own identity defaults to sysid 255 / compid 190 (``MAV_COMP_ID_MISSIONPLANNE
 usual pair of a ground station or companion program: PX4 and ArduPilot address their
 COMMAND_ACKs and PARAM_VALUEs to it, and it cannot collide with the autopilot (1/1).
 
-Protocol facts used here are in design/MAVLINK.md.
+Protocol facts used here are in docs/autopilots.md.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 - :class:`LoopStats`: period jitter, missed deadlines, telemetry-to-command latency,
   message rates; ``as_dict()`` is the ``loop`` object of ``fly --json``.
 - :class:`VehicleClock`: dt and the trajectory clock from the vehicle's own timestamps
-  (design/MAVLINK.md, "Telemetry": ``time_boot_ms`` is the sender's clock), so a vehicle
+  (docs/autopilots.md, "Telemetry": ``time_boot_ms`` is the sender's clock), so a vehicle
   running at ``--speed K`` is flown in its time, and dt is clamped to ``dt_max_s``.
 - :class:`StaleWatch`: no fresh state for ``stale_after_s`` (local clock) -> stale.
 - :class:`SafetyGuard`: thrust/rate limits on every command, measured-tilt limit, geofence,

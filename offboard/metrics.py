@@ -1,6 +1,6 @@
 """Figures of a flight from its per-step record (pure; arrays in, numbers out).
 
-The keys are the JSON interface of ``offboard simulate`` / ``demo`` (README, "JSON keys").
+The keys are the JSON interface of ``offboard simulate`` / ``demo`` (docs/control.md, "`simulate --json` keys").
 """
 
 from __future__ import annotations

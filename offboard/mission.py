@@ -31,7 +31,7 @@ estimate. An autopilot's own rate loop integrates any rate asked for while the g
 the vehicle (ArduCopter's attitude target wound to 165 deg of roll that way) and releases it
 at lift-off.
 
-PX4's offboard protocol (design/MAVLINK.md, "Offboard"): OFFBOARD is entered only while a
+PX4's offboard protocol (docs/autopilots.md, "Offboard"): OFFBOARD is entered only while a
 setpoint fresher than COM_OF_LOSS_T (1 s) exists, so setpoints stream for ``warmup_s``
 (>= 1 s) before the switch; the switch is a MAV_CMD_DO_SET_MODE (176) confirmed by the
 HEARTBEAT's custom_mode (not by the ACK alone), retried on TEMPORARILY_REJECTED or silence.

@@ -2,7 +2,7 @@
 
 Shared by the controller's link and by the bundled vehicle, so that both sides agree on
 what a HEARTBEAT ``custom_mode`` means and on what ``MAV_CMD_DO_SET_MODE`` carries
-(design/MAVLINK.md, "Vehicle identity and modes").
+(docs/autopilots.md, "Vehicle identity and modes").
 
 PX4: ``custom_mode = main << 16 | sub << 24`` (``px4_custom_mode.h``); the sub mode only
 means something for AUTO (and POSCTL's ORBIT).  ArduCopter: ``custom_mode`` is the mode

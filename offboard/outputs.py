@@ -1,5 +1,5 @@
-"""Controller output -> setpoint bytes, one encoder per output mode (design/CONTROL.md,
-"Outputs to an autopilot"; design/MAVLINK.md, "SET_ATTITUDE_TARGET").
+"""Controller output -> setpoint bytes, one encoder per output mode (docs/control.md,
+"Outputs to an autopilot"; docs/autopilots.md, "SET_ATTITUDE_TARGET").
 
 - ``rates``: SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude), body rates FRD [rad/s] =
   the sliding-manifold rate ``w_cmd``, thrust 0..1 through the thrust curve.

@@ -51,7 +51,7 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class PositionGains:
-    """Adaptive backstepping position loop (paper Steps 3 to 6, CONTROL.md outer loop)."""
+    """Adaptive backstepping position loop (paper Steps 3 to 6, docs/control.md outer loop)."""
 
     law: Literal["paper", "backstepping"] = "paper"  # D5
     m: Vec3 = _f((0.3, 0.5, 0.6), gt=0.0)  # paper m_xp, m_yp, m_zp [1/s]
@@ -175,7 +175,7 @@ AxisName = Literal["roll", "pitch", "yaw"]
 
 @dataclass(frozen=True)
 class AttitudeReference:
-    """Attitude-only reference mode (issue 5, flip scenario): instead of a position
+    """Attitude-only reference mode (the flip scenarios): instead of a position
     trajectory, every controller's attitude part tracks q_d(t) = a rotation about one body
     axis at a constant rate, from ``start_s`` for ``turns`` full turns (then level), while the
     runner holds altitude with the thrust (tilt-compensated, minimum thrust when inverted)."""

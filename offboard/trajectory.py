@@ -3,14 +3,14 @@
 A trajectory maps time ``t_s`` [s] (the loop's trajectory clock, 0 at the start of the
 flight phase) to a ``Reference``: position [m], velocity [m/s], acceleration [m/s^2], jerk
 [m/s^3] and snap [m/s^4], all in NED (z is DOWN, altitude = -z), and a constant yaw [rad].
-Jerk and snap are exact, so the cascade can use the flat rate feed-forward (CONTROL.md D12).
+Jerk and snap are exact, so the cascade can use the flat rate feed-forward (docs/control.md D12).
 
 Every derivative is written in closed form; the tests check each one against central finite
 differences of the one below it. ``sample()`` is called at up to 500 Hz in CPython, so it
 uses ``math`` on scalars and builds five 3-vectors, nothing heavier.
 
 ``make_trajectory(cfg)`` builds one from ``TrajectoryConfig``; ``PaperTrajectory`` is the
-reference of the paper's Section VI (CONTROL.md, "Paper scenario").
+reference of the paper's Section VI (docs/control.md, "Paper scenario").
 """
 
 from __future__ import annotations

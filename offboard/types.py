@@ -54,7 +54,7 @@ class Limits(NamedTuple):
 
 @dataclass(slots=True)  # not frozen: built every cycle and a frozen init costs 2 us; read-only by contract
 class ControlOutput:
-    """One step of a cascade: all three outputs of CONTROL.md plus its internals.
+    """One step of a cascade: all three outputs of docs/control.md plus its internals.
 
     ``valid`` is False when inputs were not finite; the numbers are then the last good ones
     or zeros, and must not be sent.

@@ -9,7 +9,7 @@ This module is the PX4 flavour and the machinery both flavours share; the ArduCo
 is :class:`sim_bridge.ardupilot.ArduCopter`, a subclass that overrides the hooks below
 (``_param_specs``, ``_arm_refusal``, ``_fly``, ``_flavour_failsafes`` ...).
 
-PX4 (design/MAVLINK.md, "Offboard"): boots in HOLD (AUTO.LOITER). In the air OFFBOARD is
+PX4 (docs/autopilots.md, "Offboard"): boots in HOLD (AUTO.LOITER). In the air OFFBOARD is
 accepted only while a valid setpoint fresher than ``COM_OF_LOSS_T`` exists, else
 ``MAV_RESULT_TEMPORARILY_REJECTED``; disarmed it is accepted as PX4 v1.17 does (the mode is
 selected, arming in it is then refused until setpoints come). Setpoints are received (and

@@ -42,7 +42,7 @@ from offboard.loop import QuietGC
 
 WAKE_S = 0.004  # longest the physics waits between catch-up bursts [s of wall time]
 
-DEFAULT_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard link (design/MAVLINK.md)
+DEFAULT_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard link (docs/autopilots.md)
 TRUTH_LOG_RATE_HZ = 50.0
 
 

@@ -1,4 +1,4 @@
-"""The paper's vehicle model (eq. 1, 4, 6; CONTROL.md "Conventions"), pure, no I/O.
+"""The paper's vehicle model (eq. 1, 4, 6; docs/control.md "Conventions"), pure, no I/O.
 
 State x (17 floats): p_ned (3), v_ned (3), q_wxyz (4), w_frd (3), rotor speeds (4).
 

@@ -4,7 +4,7 @@ The only module of ``sim_bridge`` that imports pymavlink. pymavlink is used as a
 (``MAVLink.parse_buffer`` in, ``MAVLink.send`` into an in-memory sink out); the socket is a
 plain UDP socket, so that the face knows every peer it answers and every byte it logs.
 
-Protocol facts (design/MAVLINK.md): HEARTBEAT at 1 Hz and at once on every arming or mode
+Protocol facts (docs/autopilots.md): HEARTBEAT at 1 Hz and at once on every arming or mode
 change, ``MAV_TYPE_QUADROTOR``, ``MAV_AUTOPILOT_PX4`` / ``_ARDUPILOTMEGA``,
 ``base_mode = CUSTOM_MODE_ENABLED | SAFETY_ARMED``, ``custom_mode`` = the real mode;
 COMMAND_ACK to the sender of every COMMAND_LONG / COMMAND_INT addressed to us or broadcast;
@@ -79,7 +79,7 @@ class Home:
     alt_m: float = 488.0  # AMSL
 
 
-# PX4 onboard-mode default rates [Hz] (design/MAVLINK.md "Telemetry"); SYS_STATUS and
+# PX4 onboard-mode default rates [Hz] (docs/autopilots.md "Telemetry"); SYS_STATUS and
 # GLOBAL_POSITION_INT as PX4's onboard mode streams them.
 DEFAULT_RATES_HZ: dict[str, float] = {
     "ATTITUDE": 100.0,

@@ -4,7 +4,7 @@ The allocation matrix is rebuilt here from first principles (D10 row order F, ta
 tau_z): rotor i at r_i = (x_i, y_i, 0) FRD pushes f_i = (0, 0, -b w_i^2), so its torque is
 r_i x f_i = (-y_i b w_i^2, x_i b w_i^2, 0), plus the drag reaction +c w_i^2 about +z FRD for
 a rotor spinning counter-clockwise seen from above (PX4 motors 1 and 2 of both quad layouts).
-The mixer is checked for its priority (roll/pitch, then thrust, then yaw; CONTROL.md
+The mixer is checked for its priority (roll/pitch, then thrust, then yaw; docs/control.md
 "Allocation"), with the feasibility of each level computed here independently.
 """
 

@@ -1,4 +1,4 @@
-"""Closed-loop checks of issue 2's acceptance figures (in-process, no network)."""
+"""Closed-loop checks of the acceptance figures (in-process, no network)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """offboard.config (YAML -> frozen dataclasses) and offboard.params (the dataclasses).
 
 Every user mistake must be a ``ConfigError`` whose text is one line naming the file and
-the dotted key (design/ARCHITECTURE.md, "Edges").
+the dotted key (docs/architecture.md, "Edges").
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from offboard.config import (
     parse_override,
     replace_path,
 )
-from offboard.flight import RATE_LOOP_BANDWIDTH_RAD_S  # a PX4-tuned rate loop (README, x500)
+from offboard.flight import RATE_LOOP_BANDWIDTH_RAD_S  # a PX4-tuned rate loop (docs/control.md, "Presets and tuning")
 from offboard.params import (
     AttitudeGains,
     Config,

@@ -1,4 +1,4 @@
-"""Unit tests of the control law, one group per deviation of design/CONTROL.md (D1..D13).
+"""Unit tests of the control law, one group per deviation of docs/control.md (D1..D13).
 
 Each check is against an independent computation: closed-form polynomials, numpy linear
 algebra, scipy's Rotation, or finite differences of the exact kinematics.

@@ -1,6 +1,6 @@
 """sim_bridge.dynamics against independent computations.
 
-- ``derivative`` against a numpy implementation written here from design/CONTROL.md
+- ``derivative`` against a numpy implementation written here from docs/control.md
   "Conventions" (generic quaternion product, full rotation matrix, ``np.cross`` Euler
   equation, rotor wrench from ``r x f`` of each rotor), with the paper's parameter changes
   re-typed from Section VI rather than taken from the module.

@@ -1,7 +1,7 @@
 """offboard.geometry against an independent implementation, scipy.spatial.transform.Rotation.
 
 scipy stores quaternions scalar-last ``[x, y, z, w]``; the project is scalar-first
-``[w, x, y, z]`` (design/CONTROL.md, "Conventions"). Every comparison goes through two
+``[w, x, y, z]`` (docs/control.md, "Conventions"). Every comparison goes through two
 conversions, the module's own ``wxyz_to_xyzw`` / ``xyzw_to_wxyz`` and one written here by
 hand, so that the conversion is tested as well. Quaternions are compared up to sign
 (``q`` and ``-q`` are the same attitude) unless a function promises ``w >= 0``.
@@ -248,7 +248,7 @@ def test_antipodal_quaternions_are_the_same_attitude(quats):
 # --- product, rotation, inverse ------------------------------------------------------------
 
 def _q_mul_by_definition(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """CONTROL.md: a (x) b = [a0 b0 - a.b, a0 b + b0 a + a x b]."""
+    """docs/control.md: a (x) b = [a0 b0 - a.b, a0 b + b0 a + a x b]."""
     a0, av, b0, bv = a[0], a[1:], b[0], b[1:]
     return np.concatenate(([a0 * b0 - av @ bv], a0 * bv + b0 * av + np.cross(av, bv)))
 
@@ -421,7 +421,7 @@ def test_q_dot_matches_finite_difference_of_exact_integration(quats):
 
 
 def test_q_dot_gives_r_dot_equal_r_skew_w(quats):
-    # CONTROL.md: R_dot = R [w]x for a body rate w (not the paper's -[w]x R)
+    # docs/control.md: R_dot = R [w]x for a body rate w (not the paper's -[w]x R)
     rng = np.random.default_rng(14)
     h = 1e-6
     for q in quats[:100]:

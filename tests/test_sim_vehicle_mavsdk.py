@@ -1,4 +1,4 @@
-"""MAVSDK 4.1 (``mavsdk.asyncio``, design/MAVLINK.md) flies the bundled vehicle over UDP:
+"""MAVSDK 4.1 (``mavsdk.asyncio``, docs/autopilots.md) flies the bundled vehicle over UDP:
 find the system, read position and attitude, arm, attitude-rate setpoint, offboard start,
 see it climb, stop."""
 

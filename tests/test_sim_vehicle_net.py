@@ -1,4 +1,4 @@
-"""The bundled vehicle over real UDP on 127.0.0.1, started as a subprocess (design/MAVLINK.md).
+"""The bundled vehicle over real UDP on 127.0.0.1, started as a subprocess (docs/autopilots.md).
 
 Times measured against the vehicle's own clock (``time_boot_ms``), so that the tests hold
 at ``--speed K``; every wait is bounded by a deadline."""

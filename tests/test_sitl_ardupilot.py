@@ -146,7 +146,7 @@ def test_conformance_real_sitl_vs_bundled_ardupilot(ardupilot_sitl, sim_vehicle)
     assert real["completed"], real["_errors"]
     assert bundled["completed"], bundled["_errors"]
     assert real["discover"]["autopilot"] == bundled["discover"]["autopilot"] == MAV_AUTOPILOT_ARDUPILOTMEGA
-    # what the real firmware must show for the controller's assumptions to hold (design/MAVLINK.md)
+    # what the real firmware must show for the controller's assumptions to hold (docs/autopilots.md)
     assert real["attitude_target"]["128"]["taken"] is True
     assert real["arm_in_land"]["armed"] is False
     assert real["command_ack_targets"]["pairs"] == [[255, 190]]

@@ -151,7 +151,7 @@ def test_conformance_real_px4_vs_bundled_px4(sim_vehicle):
     assert real["completed"], real["_errors"]
     assert bundled["completed"], bundled["_errors"]
     assert real["discover"]["autopilot"] == bundled["discover"]["autopilot"] == MAV_AUTOPILOT_PX4
-    # what the controller relies on (design/MAVLINK.md): PX4 says why it refuses to arm, and
+    # what the controller relies on (docs/autopilots.md): PX4 says why it refuses to arm, and
     # counts rate and attitude setpoints as its offboard signal
     assert real["offboard_disarmed"]["arm"]["armed"] is False and real["offboard_disarmed"]["arm"]["says_arming_denied"]
     assert real["offboard_signal"]["128"]["signal"] is True and real["command_ack_targets"]["pairs"] == [[255, 190]]

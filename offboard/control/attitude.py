@@ -1,5 +1,5 @@
 """Adaptive fast terminal sliding mode attitude controller (AFTSMC): paper Implementation
-Steps 7 to 9 and 11, with the corrections of design/CONTROL.md (inner loop). Pure.
+Steps 7 to 9 and 11, with the corrections of docs/control.md (inner loop). Pure.
 
     q_e = q_d^* (x) q, e0 >= 0                         (eq. 25, 28)
     R_e = R_d^T R,  w_e = w - R_e^T w_d                [D2]
@@ -50,7 +50,7 @@ def delta_fn(e: np.ndarray, r: float, eps: float, form: str) -> tuple[np.ndarray
 def manifold_bandwidth_rad_s(g: AttitudeGains) -> float:
     """The `rates` output's loop gain at zero error, roll/pitch: d(rate command)/d(angle) =
     (gamma1 + gamma2 Delta'(0)) / (2 (1/2 + gamma3)), since e = sin(angle / 2) and M = (1/2 +
-    gamma3) I there. An autopilot's rate loop must be faster than this (README, x500)."""
+    gamma3) I there. An autopilot's rate loop must be faster than this (docs/control.md, "Presets and tuning")."""
     slope = (2.0 - g.r) * g.eps ** (g.r - 1.0) if g.delta == "smooth" else 1.0
     return (g.gamma1 + g.gamma2 * slope) * 0.5 / (0.5 + g.gamma3)
 

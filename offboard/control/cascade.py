@@ -1,5 +1,5 @@
 """The paper's cascade: ABC (outer) -> q_d, F -> AFTSMC (inner) -> tau, with the desired
-body rate of q_d (D12) and all three outputs of design/CONTROL.md. Pure: explicit state,
+body rate of q_d (D12) and all three outputs of docs/control.md. Pure: explicit state,
 ``reset()``, one ``update(state, ref, dt)``.
 """
 

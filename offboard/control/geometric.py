@@ -1,5 +1,5 @@
 """Geometric tracking controller on SE(3): T. Lee, M. Leok, N. H. McClamroch, "Geometric
-tracking control of a quadrotor UAV on SE(3)", IEEE CDC 2010. A baseline for issue 5, with
+tracking control of a quadrotor UAV on SE(3)", IEEE CDC 2010. A baseline of `offboard compare`, with
 the interface of ``offboard.control.cascade.Cascade``. Pure, Python floats in the step.
 
 Lee et al. write the model with e3 pointing down, ``m x_ddot = m g e3 - f R e3`` and
@@ -14,7 +14,7 @@ Lee et al. write the model with e3 pointing down, ``m x_ddot = m g e3 - f R e3``
     tau = -kR e_R - kW e_W + W x J W - J (hat(W) R^T R_d W_d - R^T R_d W_d_dot)   (eq. 16)
 
 W_d and W_d_dot (the angular-rate feed-forward) come from R_d through the same second-order
-filter on q_d that the paper's cascade uses (``DesiredRateFilter``, CONTROL.md D12): the same
+filter on q_d that the paper's cascade uses (``DesiredRateFilter``, docs/control.md D12): the same
 information for both controllers.
 
 Beyond the paper (documented choices, shared with the cascade's preset so that the comparison

@@ -1,5 +1,5 @@
 """Adaptive backstepping position controller (ABC): paper Implementation Steps 3 to 6,
-made consistent in design/CONTROL.md (outer loop). Pure: explicit state, no I/O.
+made consistent in docs/control.md (outer loop). Pure: explicit state, no I/O.
 
 Per axis, NED:
     e_p = p - p_d                      (eq. 9)

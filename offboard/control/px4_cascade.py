@@ -1,4 +1,4 @@
-"""PX4-style cascade, a baseline for issue 5, built from the pure pieces of
+"""PX4-style cascade, a baseline of `offboard compare`, built from the pure pieces of
 ``offboard.control.px4`` (structure and default gains from PX4-Autopilot, see that module):
 
     position P -> velocity PID with anti-windup (mc_pos_control PositionControl)
