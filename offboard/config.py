@@ -4,6 +4,7 @@ A config file is a mapping whose keys are the fields of ``offboard.params.Config
 are special:
 
 - ``extends: other.yaml`` deep-merges this file over another (paths relative to this file);
+  a file without it starts from the built-in defaults of ``offboard.params``;
 - ``vehicle: vehicles/x500.yaml`` (a string) loads the vehicle from its own file; a mapping
   is taken inline.
 
@@ -169,25 +170,112 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+ORIGINS = "__origins__"  # the key of load_tree's tree that says which file set each leaf
+
+
+def _leaves(data: Any, prefix: str = ""):
+    """The dotted paths of a tree's leaves (a mapping's values that are not mappings)."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _leaves(v, _join(prefix, str(k)))
+    elif prefix:
+        yield prefix
+
+
 def load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     """A preset file as one merged tree: ``extends`` chains merged (child wins), a ``vehicle:``
-    file name replaced by that file's contents (its path kept under ``__file__`` for error
-    messages). Not validated: :func:`config_from_tree` does that, so that callers with extra
-    sections (``offboard.flight_params``) can take theirs out first."""
+    file name replaced by that file's contents. The tree's ``ORIGINS`` entry maps each leaf's
+    dotted key to the file that set it, for error messages. Not validated:
+    :func:`config_from_tree` does that, so that callers with extra sections
+    (``offboard.flight_params``) can take theirs out first."""
     path = Path(path).resolve()
     if path in seen:
-        raise ConfigError(f"{path}: extends: cycle")
+        raise ConfigError(f"{seen[-1]}: extends: {path.name}: cycle ({' -> '.join(p.name for p in seen + (path,))})")
     data = _read_yaml(path)
     parent = data.pop("extends", None)
+    origins = {k: str(path) for k in _leaves(data)}
     vehicle = data.get("vehicle")
     if isinstance(vehicle, str):
         vpath = (path.parent / vehicle)
-        data["vehicle"] = {"__file__": str(vpath), **_read_yaml(vpath)}
+        try:
+            data["vehicle"] = _read_yaml(vpath)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: vehicle: {vpath}: {_after_path(str(exc), vpath)}") from None
+        origins.pop("vehicle", None)
+        origins.update({k: str(vpath) for k in _leaves(data["vehicle"], "vehicle")})
     if parent is None:
+        data[ORIGINS] = origins
         return data
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: extends: must be a file name")
-    return _merge(load_tree(path.parent / parent, seen + (path,)), data)
+    ppath = path.parent / parent
+    try:
+        base = load_tree(ppath, seen + (path,))
+    except ConfigError as exc:
+        if str(exc).startswith(str(ppath.resolve()) + ":"):  # the parent itself: say who extends it
+            raise ConfigError(f"{path}: extends: {ppath.resolve()}: {_after_path(str(exc), ppath.resolve())}") from None
+        raise
+    base_origins = base.pop(ORIGINS)
+    if isinstance(vehicle, str):  # a vehicle file replaces the parent's vehicle section whole
+        base.pop("vehicle", None)
+        base_origins = {k: v for k, v in base_origins.items() if not k.startswith("vehicle.")}
+    merged = _merge(base, data)
+    merged[ORIGINS] = {**base_origins, **origins}
+    return merged
+
+
+def _after_path(msg: str, path: Path) -> str:
+    """A ConfigError's text without its leading ``PATH: ``."""
+    prefix = f"{path}: "
+    return msg[len(prefix):] if msg.startswith(prefix) else msg
+
+
+def error_origin(path: Path, origins: dict, msg: str, overrides: typing.Iterable[str] = ()) -> str:
+    """Which file an error about ``msg``'s key belongs to: "FILE (via PRESET)" for the file
+    that set that key (a vehicle file, a preset further up the ``extends`` chain), "PRESET
+    (with --set)" for an override, else ``path``."""
+    key = re.sub(r"\[\d+\]", "", msg.split(":", 1)[0].strip())
+    if any(key == k or key.startswith(k + ".") or k.startswith(key + ".")
+           for k in (o.split("=", 1)[0].strip() for o in overrides)):
+        return f"{path} (with --set)"
+    origin = origins.get(key)
+    below = {v for k, v in origins.items() if k.startswith(key + ".")}  # a section's own error
+    if origin is None and len(below) == 1:
+        origin = below.pop()
+    parts = key.split(".")
+    for n in range(len(parts) - 1, 0, -1):  # a key under a leaf (e.g. a mapping given a scalar)
+        if origin is None and ".".join(parts[:n]) in origins:
+            origin = origins[".".join(parts[:n])]
+    if origin is None or Path(origin).resolve() == Path(path).resolve():
+        return str(path)
+    return f"{origin} (via {path})"
+
+
+BUNDLED_DIRS = (Path(__file__).resolve().parent.parent / "config",)
+
+
+def defaults_note(path: str | Path) -> str | None:
+    """A note for a preset of the user's that has no ``extends:``: every key it does not set
+    takes the built-in default of ``offboard/params.py``, not
+    ``config/default.yaml``'s. None for the bundled presets and for a file that extends."""
+    p = Path(path)
+    try:
+        data = _yaml_load(p.read_text(encoding="utf-8"))
+        rp = p.resolve()
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None  # loading it says what is wrong
+    if not isinstance(data, dict) or "extends" in data:
+        return None
+    try:
+        from importlib.resources import files
+
+        shipped = (Path(str(files("offboard.presets"))).resolve(),)
+    except (ModuleNotFoundError, TypeError):
+        shipped = ()
+    if any(rp.parent == d or rp.parent.parent == d for d in BUNDLED_DIRS + shipped):
+        return None
+    return (f"{path} has no extends: the keys it does not set take their built-in defaults (offboard/params.py), "
+            f"not config/default.yaml's; add `extends: default.yaml` (a path relative to the file) to start from it")
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -236,21 +324,17 @@ def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Confi
 
 def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = ()) -> Config:
     """The validated ``Config`` of a tree read by :func:`load_tree` from ``path``, after the
-    ``--set`` overrides; ConfigError naming the file (or the vehicle file, or "with --set")."""
+    ``--set`` overrides; ConfigError naming the file that holds the bad key (the preset, a
+    preset it extends, its vehicle file, or "PRESET (with --set)")."""
     overrides = list(overrides)
+    data = dict(data)
+    origins = data.pop(ORIGINS, {})
     data = apply_overrides(data, overrides)
-    vehicle = data.get("vehicle")
-    vfile = None
-    if isinstance(vehicle, dict) and "__file__" in vehicle:
-        vfile = vehicle.pop("__file__")
     try:
         return build(Config, data)
     except ConfigError as exc:
         msg = str(exc)
-        origin = vfile if (vfile and msg.startswith("vehicle.")) else str(path)
-        if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
-            origin = f"{path} (with --set)"
-        raise ConfigError(f"{origin}: {msg}") from None
+        raise ConfigError(f"{error_origin(path, origins, msg, overrides)}: {msg}") from None
 
 
 def load_vehicle(path: str | Path) -> VehicleParams:

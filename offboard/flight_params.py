@@ -102,7 +102,7 @@ class SafetyParams:
 class LinkParams:
     """Discovery and telemetry requests."""
 
-    heartbeat_timeout_s: float = _f(5.0, gt=0.0)
+    heartbeat_timeout_s: float = _f(30.0, gt=0.0)  # PX4 SITL may take tens of seconds to boot
     request_intervals: bool = True  # MAV_CMD_SET_MESSAGE_INTERVAL for what the loop needs
     state_rate_hz: Optional[float] = _f(None, gt=0.0)  # None: the loop rate (capped at 250)
     sysid: int = _f(255, ge=1, le=255)
@@ -216,13 +216,13 @@ def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> Fligh
     base_over = [o for o in overrides if o.split("=", 1)[0].split(".")[0].strip() not in _SECTIONS]
     flight_over = [o for o in overrides if o not in base_over]
     data = _config.load_tree(path)
+    origins = data.get(_config.ORIGINS, {})
     data = _config.apply_overrides(data, flight_over)
     flight_data = {k: data.pop(k) for k in _SECTIONS if k in data}
     try:
         flight = _config.build(FlightParams, flight_data)
     except _config.ConfigError as exc:
-        origin = f"{path} (with --set)" if flight_over else str(path)
-        raise _config.ConfigError(f"{origin}: {exc}") from None
+        raise _config.ConfigError(f"{_config.error_origin(path, origins, str(exc), flight_over)}: {exc}") from None
     base = _config.config_from_tree(path, data, base_over)  # the rest: load_config's own checks
     return FlightConfig(base, flight)
 
