@@ -99,6 +99,41 @@ class TakeoffPath(Trajectory):
                        yaw_rate_rad_s=self.dyaw * ds, yaw_acc_rad_s2=self.dyaw * dds)
 
 
+class LeadIn(Trajectory):
+    """The take-off path, then over its last ``lead_s`` (the settle time, from ``t_start_s``)
+    a degree-7 polynomial per axis from rest at the trajectory's start point to that same
+    point with the trajectory's initial velocity, acceleration and jerk: the reference is
+    continuous up to its jerk where FLY takes over, so the desired attitude (from the
+    acceleration) and its rate (from the jerk) are too. (Ending at rest instead, the paper's
+    trajectory starts with 0.17 m/s^2 of acceleration: a 0.9 deg step of the desired tilt,
+    which the desired-rate filter turned into a 28 N m roll-torque spike.)"""
+
+    def __init__(self, path: Trajectory, first: Reference, t_start_s: float, lead_s: float) -> None:
+        self.path, self.t0, self.T = path, float(t_start_s), float(lead_s)
+        self.duration_s = path.duration_s + self.T
+        self.p0 = np.asarray(first.pos_ned_m, dtype=float)
+        T = self.T
+        j0 = np.zeros(3) if first.jerk_ned_m_s3 is None else np.asarray(first.jerk_ned_m_s3, float)
+        rhs = np.vstack([np.zeros(3), np.asarray(first.vel_ned_m_s, float), np.asarray(first.acc_ned_m_s2, float),
+                         j0])
+        # p(s) = p0 + sum c_k s^k, k = 4..7, s in [0, T]: at rest at s = 0; p, v, a, jerk at T as the trajectory's
+        k = np.arange(4, 8)
+        A = np.array([T ** k, k * T ** (k - 1), k * (k - 1) * T ** (k - 2), k * (k - 1) * (k - 2) * T ** (k - 3)])
+        self.c = np.linalg.solve(A, rhs)  # a row per power 4..7, a column per axis
+
+    def sample(self, t_s: float) -> Reference:
+        ref = self.path.sample(t_s)
+        s = min(max(t_s - self.t0, 0.0), self.T)
+        if s <= 0.0:
+            return ref
+        k = np.arange(4, 8)[:, None]
+        c = self.c
+        return replace(ref, pos_ned_m=self.p0 + (c * s ** k).sum(0), vel_ned_m_s=(c * k * s ** (k - 1)).sum(0),
+                       acc_ned_m_s2=(c * k * (k - 1) * s ** (k - 2)).sum(0),
+                       jerk_ned_m_s3=(c * k * (k - 1) * (k - 2) * s ** (k - 3)).sum(0),
+                       snap_ned_m_s4=(c * k * (k - 1) * (k - 2) * (k - 3) * s ** (k - 4)).sum(0))
+
+
 class _Attempt:
     """One command until a confirmation: send, re-send every ``timeout_s`` (a rejection
     waits for the next slot), give up after ``1 + retries`` sends."""
@@ -328,6 +363,8 @@ class Mission:
             if pts[1][0] == pts[0][0] and pts[1][1] == pts[0][1]:
                 self._climb_len = self._takeoff_traj.segment_times_s[0]
         self._takeoff_len = self._takeoff_traj.duration_s
+        if self.p.takeoff_settle_s > 0.0:  # the settle time leads into the trajectory's motion
+            self._takeoff_traj = LeadIn(self._takeoff_traj, first, self._takeoff_len, self.p.takeoff_settle_s)
         if self._ground_start:  # hold the heading the vehicle has through the climb, turn after it
             self._takeoff_traj = TakeoffPath(self._takeoff_traj, yaw0, first.yaw_rad, self._climb_len,
                                              self._takeoff_len + self.p.takeoff_settle_s)

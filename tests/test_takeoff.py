@@ -85,8 +85,8 @@ def test_takeoff_climbs_straight_up_before_moving_across():
     assert across.any()
     first = int(np.argmax(across))
     assert refs[first - 1, 2] == pytest.approx(-1.5, abs=1e-6) and np.all(refs[:first, :2] == 0.0)
-    # it ends at the trajectory's start, at rest
-    np.testing.assert_allclose(refs[-1], start, atol=1e-9)
+    # it ends at the trajectory's start (moving into the trajectory: the lead-in of the settle time)
+    np.testing.assert_allclose(refs[-1], start, atol=1e-3)  # one 10 ms step of 0.067 m/s before it
     assert acts[-1][1].phase == Phase.FLY
 
 
