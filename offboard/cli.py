@@ -1,4 +1,4 @@
-"""`offboard` command line: simulate, plot (and, as they land, fly, demo, compare).
+"""`offboard`: fly the ABC + AFTSMC controller in simulation or over MAVLink, and plot, compare and test it.
 
 User mistakes (bad file, key, value, URL) are one line on stderr and exit code 2;
 a flight that misses its acceptance bounds exits 1.
@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
-from offboard.config import ConfigError, load_config
+from offboard.config import ConfigError, defaults_note, load_config
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -24,6 +25,29 @@ class UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2 (argparse's own code), no usage dump
         raise UsageError(message)
+
+
+def out_dir(path: str | None, option: str = "--out") -> Path | None:
+    """The output folder of a command, checked and created before any work: a path that is
+    a file, or a folder that cannot be created or written, is a UsageError naming the option."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{option} {path}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: folder is not writable")
+    return p
+
+
+def wrote(out: Path, quiet: bool = False) -> None:
+    """The last line of a command that wrote files: where they are."""
+    if not quiet:
+        print(f"offboard: files in {out}/", file=sys.stderr, flush=True)
 
 
 def _add_config_args(p: argparse.ArgumentParser, default: str | None = "config/default.yaml") -> None:
@@ -56,25 +80,26 @@ def _resolve_config(path: str) -> Path:
 
 
 def cmd_simulate(args) -> int:
-    from sim_bridge.closed_loop import run_closed_loop  # the CLI is where the two packages meet
+    from sim_bridge.closed_loop import run_closed_loop, settle_times  # the CLI is where the two packages meet
 
-    cfg = load_config(_resolve_config(args.config), args.overrides)
+    cfg = load_preset(args.config, args.overrides)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration: must be > 0, got {args.duration}")
+    out = out_dir(args.out)
+    duration = cfg.sim.duration_s if args.duration is None else args.duration
+    progress = None if args.json else _progress_printer()
     t0 = time.perf_counter()
-    result = run_closed_loop(cfg, duration_s=args.duration)
+    result = run_closed_loop(cfg, duration_s=duration, progress=progress)
     wall = time.perf_counter() - t0
     fig = result.figures.as_dict()
     fig["wall_s"] = wall
     fig["real_time_factor"] = fig["sim_s"] / wall if wall > 0 else None
     fig["config"] = str(args.config)
-    acc = cfg.acceptance
-    fig["accepted"] = bool(not fig["nan"] and fig["pos_rmse_settled_m"] is not None
-                           and fig["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max
-                           and fig["att_err_max_settled"] is not None
-                           and fig["att_err_max_settled"] <= acc.att_err_max_settled_max)
-    if args.out:
-        out = Path(args.out)
+    fig["settle_time_s"], fig["att_settle_time_s"] = settle_times(cfg, duration)
+    reasons = check_reasons(fig, cfg.acceptance)
+    fig["accepted"] = not reasons
+    fig["check_failed"] = reasons
+    if out is not None:
         from offboard.logio import write_csv
 
         write_csv(out / "simulate.csv", result.record.columns)
@@ -89,7 +114,56 @@ def cmd_simulate(args) -> int:
         print(json.dumps(fig))
     else:
         _print_summary(fig)
-    return EXIT_OK if (fig["accepted"] or not args.check) else EXIT_FAILED
+    if out is not None:
+        wrote(out)
+    if args.check and reasons:
+        print(f"offboard: check failed: {'; '.join(reasons)}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def check_reasons(fig: dict, acc) -> list[str]:
+    """Why a run misses the acceptance bounds (empty: accepted), one phrase each."""
+    reasons = []
+    if fig.get("nan"):
+        reasons.append("the run produced NaN")
+    rmse, att = fig.get("pos_rmse_settled_m"), fig.get("att_err_max_settled")
+    if rmse is None:
+        reasons.append("no settled position samples (the run is shorter than sim.settle_time_s)")
+    elif rmse > acc.pos_rmse_settled_m_max:
+        reasons.append(f"settled position RMSE {rmse:.4g} m > acceptance.pos_rmse_settled_m_max "
+                       f"{acc.pos_rmse_settled_m_max:g} m")
+    if att is None:
+        reasons.append("no settled attitude samples (the run is shorter than sim.att_settle_time_s)")
+    elif att > acc.att_err_max_settled_max:
+        reasons.append(f"settled attitude error max {att:.4g} > acceptance.att_err_max_settled_max "
+                       f"{acc.att_err_max_settled_max:g}")
+    return reasons
+
+
+def _progress_printer(every_s: float = 5.0):
+    """A progress callback (sim time, position error now) printing a line at most every
+    ``every_s`` of wall time, on stderr."""
+    t0 = time.monotonic()
+    last = [t0]
+
+    def progress(phase: str, t_s: float, err_m: float) -> None:
+        now = time.monotonic()
+        if now - last[0] >= every_s:
+            last[0] = now
+            print(f"offboard: {now - t0:5.0f} s  {phase}  t = {t_s:.1f} s  position error {err_m:.3g} m",
+                  file=sys.stderr, flush=True)
+    return progress
+
+
+def load_preset(config: str, overrides: list[str]):
+    """``--config`` with ``--set``: the validated Config; a note on stderr when the file
+    starts from the built-in defaults (no ``extends:``)."""
+    path = _resolve_config(config)
+    note = defaults_note(path)
+    if note:
+        print(f"offboard: note: {note}", file=sys.stderr)
+    return load_config(path, overrides)
 
 
 def _fmt(v) -> str:
@@ -128,8 +202,10 @@ def _print_summary(fig: dict) -> None:
 
 def cmd_plot(args) -> int:
     from offboard.logio import read_csv
-    from offboard.plots import write_plots
+    from offboard.plots import flight_rows, have_matplotlib, write_plots
 
+    if not have_matplotlib():
+        raise UsageError("plot needs matplotlib: pip install 'offboard-aftsmc[plots]' (or pip install matplotlib)")
     path = Path(args.log)
     try:
         cols = read_csv(path)
@@ -139,8 +215,8 @@ def cmd_plot(args) -> int:
                            "e_att", "s") if k not in cols]
     if missing:
         raise UsageError(f"{path}: not a flight log (missing columns: {', '.join(missing)})")
-    out = Path(args.out) if args.out else path.parent
-    for p in write_plots(cols, out, f"({path.name})"):
+    out = out_dir(args.out) if args.out else path.parent
+    for p in write_plots(flight_rows(cols), out, f"({path.name})"):
         print(p)
     return EXIT_OK
 
@@ -158,6 +234,7 @@ def cmd_compare(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be >= 1, got {args.jobs}")
     only = [s.strip() for s in args.only.split(",")] if args.only else None
+    out = out_dir(args.out)
     names = [s.name for s in sset.scenarios]
     if only and any(s not in names for s in only):
         raise UsageError(f"--only: unknown scenario {', '.join(s for s in only if s not in names)} "
@@ -166,24 +243,24 @@ def cmd_compare(args) -> int:
     if args.monte_carlo is not None:
         if args.monte_carlo < 1:
             raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
+        if only and len(only) > 1:
+            raise UsageError(f"--monte-carlo: one scenario at a time, --only names {len(only)} ({args.only})")
         scen = only[0] if only else "paper"
         if scen not in names:
             raise UsageError(f"--monte-carlo: scenario {scen} not in {sset.path} (use --only NAME)")
         mc = cmp.monte_carlo(sset, args.monte_carlo, ctrls, scen, args.duration or 30.0, args.seed, args.jobs, bar)
-        if args.out:
-            out = Path(args.out)
-            out.mkdir(parents=True, exist_ok=True)
+        if out is not None:
             (out / "monte_carlo.json").write_text(json.dumps(mc, indent=1) + "\n")
             (out / "monte_carlo.md").write_text(cmp.monte_carlo_table(mc) + "\n")
         print(json.dumps({k: v for k, v in mc.items() if k != "rows"}) if args.json else cmp.monte_carlo_table(mc))
+        if out is not None:
+            wrote(out)
         return EXIT_OK
     t0 = time.perf_counter()
     result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only)
     result["wall_s"] = time.perf_counter() - t0
     table = cmp.markdown_table(result)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         (out / "compare.md").write_text(table + "\n")
         (out / "compare.json").write_text(json.dumps(cmp.strip_traces(result), indent=1) + "\n")
         try:
@@ -191,12 +268,26 @@ def cmd_compare(args) -> int:
         except RuntimeError as exc:  # matplotlib missing: say so, keep the tables
             print(f"offboard: warning: {exc}", file=sys.stderr)
     print(json.dumps(cmp.strip_traces(result)) if args.json else table)
+    if out is not None:
+        wrote(out)
     return EXIT_OK
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("offboard-aftsmc")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="offboard", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
+    p = _Parser(prog="offboard", description=__doc__.splitlines()[0],
+                epilog="Exit codes: 0 done, 1 a flight or check failed, 2 a user mistake (one line on stderr), "
+                       "130 interrupted. docs/cli.md describes every command and the files it writes.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = p.add_subparsers(dest="cmd", parser_class=_Parser, metavar="COMMAND")
     sub.required = True
 
     s = sub.add_parser("simulate", help="in-process closed loop, no network")
@@ -208,7 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     pl = sub.add_parser("plot", help="figures from a CSV flight log")
-    pl.add_argument("log")
+    pl.add_argument("log", metavar="LOG.csv",
+                    help="a flight log: flight.csv of fly/demo or simulate.csv of simulate --out")
     pl.add_argument("--out", default=None, help="folder for the PNGs (default: beside the log)")
     pl.set_defaults(func=cmd_plot)
     c = sub.add_parser("compare", help="every controller on every scenario (in-process, same seed): table and plots")

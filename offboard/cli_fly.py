@@ -21,6 +21,7 @@ from typing import Optional
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 READY_TIMEOUT_S = 15.0
+PROGRESS_S = 5.0  # a progress line this often within a long phase (not with --json)
 
 
 def _usage(msg: str) -> Exception:
@@ -84,7 +85,8 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     with _Interrupt() as intr:
         try:
             tlog = {"tlog_path": Path(out) / "flight.tlog"} if (out and backend == "pymavlink") else {}
-            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet), **tlog)
+            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet),
+                      progress_s=None if (quiet or as_json) else PROGRESS_S, **tlog)
         except FlightSetupError as exc:
             raise _usage(str(exc)) from None
     fig = dict(res.figures)
@@ -109,6 +111,10 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
         print(json.dumps(fig, default=float))
     else:
         _print(fig)
+    if out:
+        from offboard.cli import wrote
+
+        wrote(Path(out))
     if res.exit_code != 0:
         print(f"offboard: failsafe: {res.reason}", file=sys.stderr)
         return EXIT_INTERRUPTED if intr.reason else EXIT_FAILED
@@ -162,6 +168,9 @@ def key_overrides(args) -> list[str]:
 
 
 def cmd_fly(args) -> int:
+    from offboard.cli import out_dir
+
+    out_dir(args.out)
     rt_sets = [] if args.realtime is None else [f"controller.realtime_priority={args.realtime}"]
     fcfg = _load(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets)
     _check_bus(fcfg, args.backend)
@@ -281,7 +290,9 @@ DEMO_CONFIG = {"px4": "config/default.yaml", "ardupilot": "config/ardupilot.yaml
 
 
 def cmd_demo(args) -> int:
-    from offboard.cli import _resolve_config
+    from offboard.cli import _resolve_config, out_dir
+
+    out = out_dir(args.out)
 
     if args.autopilot == "ardupilot-sitl":  # the real firmware instead of the bundled vehicle
         from offboard.cli_sitl import cmd_demo_sitl
@@ -306,15 +317,20 @@ def cmd_demo(args) -> int:
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
         overrides.append("mission.set_guid_options=true")
     fcfg = _load(args.config, overrides)
+    vehicle_sets = demo_vehicle_sets(args.overrides, _log(args.json))
+    if not any(o.split("=", 1)[0].strip() == "controller.rate_hz" for o in args.overrides):
+        preset_hz = _load(args.config, []).base.controller.rate_hz
+        if preset_hz != fcfg.base.controller.rate_hz:
+            _log(args.json)(f"note: the demo flies --output {args.output} at {fcfg.base.controller.rate_hz:g} Hz, "
+                            f"not the preset's controller.rate_hz {preset_hz:g} Hz (--set controller.rate_hz=HZ "
+                            f"chooses)")
     _check_bus(fcfg, args.backend)
     ctrl_prio, veh_prio = realtime_priorities(args.realtime, _log(args.json))
     if ctrl_prio:
         fcfg = _load(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
     port = free_udp_port()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out,
-                          extra=(("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
+                          extra=vehicle_sets + (("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
                           + (("--key-file", str(args.key_file), "--require-signing") if args.key_file else ())
                           + (("--realtime", str(veh_prio)) if veh_prio else ()))
     try:
@@ -328,6 +344,23 @@ def cmd_demo(args) -> int:
                            extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend)
     finally:
         stop_vehicle(proc)
+
+
+# the sections of a preset the bundled vehicle reads too: a demo's --set of them goes to both sides
+VEHICLE_SIDE_SECTIONS = ("vehicle", "sim", "gravity_m_s2")
+
+
+def demo_vehicle_sets(overrides: list[str], log) -> tuple[str, ...]:
+    """The demo's ``--set`` overrides that the bundled vehicle takes as well (its model:
+    ``vehicle.*``, ``sim.*``, ``gravity_m_s2``), as its command-line arguments, each said in
+    one line; the others change the controller's side only."""
+    extra: tuple[str, ...] = ()
+    for o in overrides:
+        key = o.split("=", 1)[0].strip()
+        if key.split(".", 1)[0] in VEHICLE_SIDE_SECTIONS:
+            extra += ("--set", o)
+            log(f"--set {key}: applied to the controller's model and to the bundled vehicle")
+    return extra
 
 
 def add_realtime_arg(p) -> None:

@@ -428,8 +428,16 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
         ok = [r for r in rs if r["failure"] is None and r["pos_rmse_settled_m"] is not None
               and r["pos_rmse_settled_m"] <= spec.success_rmse_m]
         e = np.array([r["pos_rmse_settled_m"] if r["pos_rmse_settled_m"] is not None else np.inf for r in rs])
+        reasons: dict[str, int] = {}
+        for r in rs:
+            if r in ok:
+                continue
+            why = r["failure"] or ("no settled RMSE" if r["pos_rmse_settled_m"] is None
+                                   else f"settled RMSE > {spec.success_rmse_m:g} m")
+            reasons[why] = reasons.get(why, 0) + 1
         stats[c] = {"runs": len(rs), "success_rate": len(ok) / len(rs) if rs else None,
-                    "failures": sum(r["failure"] is not None for r in rs),
+                    "failures": len(rs) - len(ok),  # every run that is not a success, with its reason
+                    "failure_reasons": reasons,
                     # "higher": no interpolation, so failed runs (inf) rank last without inf - inf
                     "rmse_p50_m": _finite(np.percentile(e, 50, method="higher")),
                     "rmse_p90_m": _finite(np.percentile(e, 90, method="higher")),
@@ -447,11 +455,12 @@ def _finite(x) -> float | None:
 def monte_carlo_table(mc: dict) -> str:
     lines = [f"Monte Carlo: {mc['n']} draws around `{mc['scenario']}` ({mc['duration_s']:g} s, seed {mc['seed']}); "
              f"success = no failure and settled RMSE <= {mc['success_rmse_m']} m", "",
-             "| controller | success | failures | RMSE p50 [m] | RMSE p90 [m] | RMSE max [m] |",
-             "| --- | --- | --- | --- | --- | --- |"]
+             "| controller | success | failures | RMSE p50 [m] | RMSE p90 [m] | RMSE max [m] | why not |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for c, s in mc["stats"].items():
+        why = ", ".join(f"{n} {k}" for k, n in s.get("failure_reasons", {}).items()) or "-"
         lines.append(f"| {c} | {s['success_rate']:.0%} | {s['failures']} | {_f(s['rmse_p50_m'])} | "
-                     f"{_f(s['rmse_p90_m'])} | {_f(s['rmse_max_m'])} |")
+                     f"{_f(s['rmse_p90_m'])} | {_f(s['rmse_max_m'])} | {why} |")
     return "\n".join(lines)
 
 

@@ -569,7 +569,8 @@ def main_faults(args) -> int:
 
 
 def add_subcommand(sub) -> None:
-    f = sub.add_parser("faults", help="run the fault scenarios over UDP (vehicle + controller + lossy relay)")
+    f = sub.add_parser("faults", help="run the fault scenarios over UDP (vehicle + controller + lossy relay)",
+                       epilog="scenarios: " + ", ".join(SCENARIOS) + "; with --px4-sitl: " + ", ".join(LINK_SCENARIOS))
     f.add_argument("--table", action="store_true", help="print the Markdown table of outcomes")
     f.add_argument("--only", action="append", default=[], metavar="NAME", help="run only this scenario (repeatable)")
     f.add_argument("--px4-sitl", action="store_true",

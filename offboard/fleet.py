@@ -71,6 +71,9 @@ def cmd_fleet(args) -> int:
         raise _usage(f"--vehicles {args.vehicles}: must be in 1..16")
     if not args.duration > 0:
         raise _usage(f"--duration: must be > 0, got {args.duration}")
+    from offboard.cli import out_dir
+
+    out_dir(args.out)
     config = str(_resolve_config(args.config))
     from offboard.flight_params import load_flight_config
 
@@ -283,11 +286,13 @@ def add_subcommands(sub) -> None:
     from offboard.cli_fly import add_realtime_arg
 
     f = sub.add_parser("fleet", help="N bundled vehicles and N controllers on one Zenoh router")
-    f.add_argument("--vehicles", type=int, default=3)
+    f.add_argument("--vehicles", type=int, default=3, metavar="N", help="how many vehicles, 1..16 (default %(default)s)")
     f.add_argument("--duration", type=float, default=15.0, help="trajectory seconds per vehicle (default %(default)s)")
-    f.add_argument("--trajectory", choices=TRAJECTORIES, default="circle")
+    f.add_argument("--trajectory", choices=TRAJECTORIES, default="circle",
+                   help="each vehicle's trajectory, 2 m up (default %(default)s)")
     f.add_argument("--spacing", type=float, default=4.0, help="metres east between the copies (default %(default)s)")
-    f.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    f.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="the bundled vehicles' flavour (default %(default)s)")
     _add_config_args(f)
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default="out/fleet", help="logs per vehicle (default: %(default)s)")

@@ -140,8 +140,9 @@ _NAN4 = np.full(4, np.nan)
 def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         clock: Callable[[], float] = time.monotonic, interrupt: Callable[[], Optional[str]] = lambda: None,
         log: Callable[[str], None] = lambda s: None, signing_key: Optional[bytes] = None,
-        tlog_path: Optional[Path] = None) -> FlightResult:
+        tlog_path: Optional[Path] = None, progress_s: Optional[float] = None) -> FlightResult:
     """Fly the mission; FlightSetupError before anything was commanded, else a result.
+    ``progress_s``: a ``log`` line this often within a phase (elapsed, phase, position error).
     ``signing_key`` (32 bytes, else ``link.key_file``): sign every frame (MAVLink 2).
     ``tlog_path``: record every frame sent and received there (pymavlink .tlog)."""
     cfg = fcfg.base
@@ -176,7 +177,8 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         try:
             disc = link.wait_heartbeat(lp.heartbeat_timeout_s)
         except L.LinkTimeout as exc:
-            raise FlightSetupError(str(exc)) from None
+            raise FlightSetupError(f"{exc} (link.heartbeat_timeout_s; more with --set "
+                                   f"link.heartbeat_timeout_s=60)") from None
         flavour = disc.flavour
         target = (disc.sysid, disc.compid)
         log(f"found {flavour} autopilot {disc.sysid}/{disc.compid} on {lu}")
@@ -226,7 +228,8 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
                     if prio:
                         log(f"loop thread {policy}")
                     return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-                                clock, interrupt, log, t_start, bus=bus, streams=streams[0])
+                                clock, interrupt, log, t_start, bus=bus, streams=streams[0],
+                                progress_s=progress_s)
             except RealtimeError as exc:
                 raise FlightSetupError(str(exc)) from None
             finally:
@@ -420,7 +423,8 @@ def _hover_from_params(link, flavour, cfg, log):
 
 
 def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-         clock, interrupt, log, t_start, bus=None, streams: Optional[StreamSupervisor] = None) -> FlightResult:
+         clock, interrupt, log, t_start, bus=None, streams: Optional[StreamSupervisor] = None,
+         progress_s: Optional[float] = None) -> FlightResult:
     sp, mp = fcfg.safety, fcfg.mission
     traj = make_trajectory(cfg.trajectory)
     if bus is not None:
@@ -449,6 +453,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust,
                         carry_reference=cfg.controller.output == "position")
     last_hb = -math.inf
+    last_progress = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
     period_s = 1.0 / cfg.controller.rate_hz
@@ -500,7 +505,11 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             act = mission.step(obs)
             if bus is not None:
                 bus.acted(k, act)
+            if progress_s and act.phase == prev_phase and t_cycle - last_progress >= progress_s:
+                last_progress = t_cycle
+                log(progress_line(t_cycle - t_start, act, state, step.last_out))
             if act.phase != prev_phase:
+                last_progress = t_cycle
                 log(f"phase {act.phase.value}" + (f": {act.reason}" if act.phase == Phase.FAILSAFE else ""))
                 if prev_phase == Phase.WAIT_ESTIMATE:
                     streams.begin_flight(t_cycle)
@@ -544,7 +553,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     if bus is not None:
         bus.finish(k, clock() - t_start, mission.phase.value, agg.armed, agg.mode, mission, stats, sched.missed,
                    result_code, reason)
-    cols = {k: np.asarray(v) for k, v in rec.columns.items()}
+    cols = flight_time_axis({k: np.asarray(v) for k, v in rec.columns.items()}, mission.fly_epoch_vehicle_s)
     figures = _figures(cols, cfg)
     loop = stats.as_dict()
     loop["telemetry"] = vars(agg.counters)  # what the aggregator rejected, and why
@@ -559,12 +568,41 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                         cols, flavour, clock() - t_start)
 
 
+def progress_line(elapsed_s: float, act, state, out) -> str:
+    """A line while a phase goes on: elapsed wall time, phase, position error now (from the
+    reference, else from the cascade's last output)."""
+    err = None
+    if state is not None and act.reference is not None:
+        err = float(np.linalg.norm(state.pos_ned_m - act.reference.pos_ned_m))
+    elif out is not None:
+        err = float(np.linalg.norm(out.e_pos_ned_m))
+    what = f", position error {err:.3g} m" if err is not None and math.isfinite(err) else ""
+    t = f", t = {act.traj_t_s:.1f} s" if act.traj_t_s is not None else ""
+    return f"{elapsed_s:5.0f} s  {act.phase.value}{t}{what}"
+
+
+def flight_time_axis(cols: dict, fly0: Optional[float]) -> dict:
+    """flight.csv's ``t``: the vehicle's clock from the start of FLY (negative before it), one
+    monotonic axis through every phase (during a flight the mission sees the reference's own
+    clock, which waits on the ground and restarts at FLY). A flight that never reached FLY
+    counts from its first tracked cycle; rows without a state keep NaN."""
+    if not cols or "t_vehicle" not in cols:
+        return cols
+    tv = np.asarray(cols["t_vehicle"], dtype=float)
+    if fly0 is None:
+        track = np.isin(cols["phase"], [PHASE_CODE[p] for p in TRACK_PHASES]) & np.isfinite(tv)
+        if not track.any():
+            return cols
+        fly0 = float(tv[track][0])
+    return {**cols, "t": tv - fly0}
+
+
 def record_cycle(rec: _Record, *, wall, tick, act, state, new_state, fly0, dt, out, cmd, work_ms,
                  latency_ms) -> None:
     """One row of flight.csv (shared by the pymavlink and the MAVSDK runners)."""
     o, ref = out, act.reference
     rec.add(
-        wall=wall, tick=tick, phase=PHASE_CODE[act.phase], new_state=bool(new_state),
+        wall=wall, tick=tick, phase=PHASE_CODE[act.phase], phase_name=act.phase.value, new_state=bool(new_state),
         t_vehicle=np.nan if state is None else state.t_s,
         t=(state.t_s - fly0) if (state is not None and fly0 is not None)
         else (np.nan if act.traj_t_s is None else act.traj_t_s),
@@ -649,10 +687,10 @@ def write_outputs(res: FlightResult, out_dir: Path, title: str) -> list[str]:
     try:
         from offboard.plots import write_plots
 
-        c = res.columns
-        sel = np.isin(c["phase"], [PHASE_CODE[Phase.TAKEOFF], PHASE_CODE[Phase.FLY]]) & np.isfinite(c["e_pos"]).all(axis=1)
-        if sel.any():
-            sub = {k: v[sel] for k, v in c.items()}
+        from offboard.plots import flight_rows
+
+        sub = flight_rows(res.columns)
+        if len(sub["t"]):
             written += [str(p) for p in write_plots(sub, out_dir, title)]
     except RuntimeError as exc:
         written.append(f"(no plots: {exc})")

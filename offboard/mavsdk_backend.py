@@ -37,7 +37,7 @@ from offboard import link as L
 from offboard import modes
 from offboard.control.cascade import Cascade
 from offboard.flight import (TRACK_PHASES, CycleCommand, FlightResult, FlightSetupError, _figures, _Record,
-                             record_cycle)
+                             flight_time_axis, record_cycle)
 from offboard.flight_params import FlightConfig
 from offboard.geometry import q_to_euler_rpy
 from offboard.loop import Command, LoopStats, SafetyError, SafetyGuard, StaleWatch, VehicleClock
@@ -102,8 +102,8 @@ def _mode_of_params(params: tuple[float, ...]) -> Optional[str]:
 
 def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         clock: Callable[[], float] = time.monotonic, interrupt: Callable[[], Optional[str]] = lambda: None,
-        log: Callable[[str], None] = lambda s: None) -> FlightResult:
-    """As :func:`offboard.flight.fly`, over MAVSDK."""
+        log: Callable[[str], None] = lambda s: None, progress_s: Optional[float] = None) -> FlightResult:
+    """As :func:`offboard.flight.fly`, over MAVSDK (without ``progress_s``'s lines)."""
     try:
         import mavsdk.asyncio  # noqa: F401
     except Exception as exc:  # noqa: BLE001 - the binary package may fail in many ways
@@ -145,7 +145,8 @@ async def _fly(fcfg, lu, duration_s, clock, interrupt, log) -> FlightResult:
             raise FlightSetupError(f"cannot open {lu.mavsdk()}: {exc}") from None
         system = await sdk.first_autopilot(timeout_s=lp.heartbeat_timeout_s)
         if system is None:
-            raise FlightSetupError(f"no autopilot HEARTBEAT on {lu} within {lp.heartbeat_timeout_s:g} s")
+            raise FlightSetupError(f"no autopilot HEARTBEAT on {lu} within {lp.heartbeat_timeout_s:g} s "
+                                   f"(link.heartbeat_timeout_s)")
         log(f"found autopilot (MAVSDK) on {lu}")
         tel, off, action = TelemetryAsync(system), OffboardAsync(system), ActionAsync(system)
         stats = LoopStats(1.0 / cfg.controller.rate_hz)
@@ -346,7 +347,7 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
     finally:
         await cmds.close()
     stats.missed = missed
-    cols = {c: np.asarray(v) for c, v in rec.columns.items()}
+    cols = flight_time_axis({c: np.asarray(v) for c, v in rec.columns.items()}, mission.fly_epoch_vehicle_s)
     figures = _figures(cols, cfg)
     res = FlightResult(result_code, reason, figures, stats.as_dict(), mode_changes,
                        [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],

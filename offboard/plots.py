@@ -11,6 +11,30 @@ from pathlib import Path
 import numpy as np
 
 
+def have_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def flight_rows(cols: dict) -> dict:
+    """The rows a flight's figures show: the TAKEOFF and FLY cycles with a controller output
+    (the figures ``fly`` and ``demo`` write, the same from ``offboard plot flight.csv``); a
+    log without a phase column (``simulate.csv``) whole. Reads the ``phase`` code column
+    (``offboard.mission_types.PHASE_CODE``), so logs of every version are read alike."""
+    if "phase" not in cols:
+        return cols
+    from offboard.mission_types import PHASE_CODE, Phase
+
+    ph = np.asarray(cols["phase"], dtype=float)
+    sel = np.isin(ph, [PHASE_CODE[Phase.TAKEOFF], PHASE_CODE[Phase.FLY]])
+    if "e_pos" in cols:
+        sel &= np.isfinite(np.asarray(cols["e_pos"], dtype=float)).all(axis=1)
+    return {k: np.asarray(v)[sel] for k, v in cols.items()}
+
+
 def _plt():
     try:
         import matplotlib
@@ -34,7 +58,7 @@ def write_plots(cols: dict, out_dir: Path, title: str = "") -> list[Path]:
     """Write fig1_tracking.png, fig2_inputs.png, fig3_adaptive.png, fig4_errors_path.png."""
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
-    a = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    a = {k: np.asarray(v, dtype=float) for k, v in cols.items() if np.asarray(v).dtype.kind not in "US"}
     t = a["t"]
     paths = []
 
@@ -66,25 +90,23 @@ def write_plots(cols: dict, out_dir: Path, title: str = "") -> list[Path]:
     paths.append(_save(fig, out_dir / "fig2_inputs.png", plt))
 
     fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    ax[0].plot(t, a["K_hat"])
+    _three(ax[0], t, a["K_hat"], ("k1", "k2", "k3"))
     ax[0].set_ylabel("K_hat")
-    ax[0].legend(["k1", "k2", "k3"])
-    ax[1].plot(t, a["n_hat"])
+    _three(ax[1], t, a["n_hat"], ("n_x", "n_y", "n_z"))
     ax[1].set_ylabel("n_hat")
-    ax[1].legend(["n_x", "n_y", "n_z"])
     ax[1].set_xlabel("t [s]")
     fig.suptitle(f"Adaptive gains {title}")
     paths.append(_save(fig, out_dir / "fig3_adaptive.png", plt))
 
     fig = plt.figure(figsize=(12, 8))
     ax1 = fig.add_subplot(2, 2, 1)
-    ax1.plot(t, a["e_pos"])
-    ax1.set_ylabel("e_p [m]")
-    ax1.legend(["x", "y", "z"])
+    _three(ax1, t, a["e_pos"], ("north", "east", "down"))
+    ax1.set_ylabel("position error e_p [m]")
     ax2 = fig.add_subplot(2, 2, 3)
     ax2.semilogy(t, np.maximum(np.linalg.norm(a["e_att"], axis=1), 1e-12), label="|e|")
     ax2.semilogy(t, np.maximum(np.linalg.norm(a["s"], axis=1), 1e-12), label="|s|")
     ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("attitude error |e|, sliding variable |s|")
     ax2.legend()
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     ax3.plot(a["pos"][:, 0], a["pos"][:, 1], -a["pos"][:, 2], "b-", label="true")
@@ -92,10 +114,23 @@ def write_plots(cols: dict, out_dir: Path, title: str = "") -> list[Path]:
     ax3.set_xlabel("north [m]")
     ax3.set_ylabel("east [m]")
     ax3.set_zlabel("altitude [m]")
+    ax3.set_box_aspect(None, zoom=0.85)  # room for the z label inside the figure
     ax3.legend()
     fig.suptitle(f"Errors and 3-D path {title}")
     paths.append(_save(fig, out_dir / "fig4_errors_path.png", plt))
     return paths
+
+
+# three components of one vector: different dashes and markers, so that equal components
+# (K_hat's three gains often are) stay distinguishable instead of hiding one another
+_STYLES = ({"ls": "-", "lw": 2.2}, {"ls": "--", "lw": 1.6, "marker": "o", "markevery": 0.1, "ms": 4},
+           {"ls": ":", "lw": 1.6, "marker": "x", "markevery": (0.05, 0.1), "ms": 5})
+
+
+def _three(ax, t, values, names) -> None:
+    for i, (name, style) in enumerate(zip(names, _STYLES)):
+        ax.plot(t, values[:, i], label=name, **style)
+    ax.legend(loc="best")
 
 
 def _save(fig, path: Path, plt) -> Path:

@@ -80,12 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="preset YAML (default: config/default.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config key")
     p.add_argument("--url", default=DEFAULT_URL, help=f"link (default {DEFAULT_URL}); udpout:// or udpin://")
-    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="which autopilot the vehicle acts as: modes, parameters, messages (default %(default)s)")
     p.add_argument("--firmware", default=None, metavar="VERSION",
                    help="ArduPilot only: the ArduCopter version to emulate, 4.7.0-dev (default) or 4.0.7 "
                         "(no GUID_OPTIONS, thrust always a climb rate, COMMAND_ACK to 0/0, no ATTITUDE_QUATERNION)")
-    p.add_argument("--sysid", type=int, default=1)
-    p.add_argument("--compid", type=int, default=1)
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default %(default)s)")
+    p.add_argument("--compid", type=int, default=1, help="MAVLink component id (default %(default)s)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--log-dir", default=None, help="write vehicle.jsonl and vehicle.tlog here")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")

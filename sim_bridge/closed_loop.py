@@ -182,8 +182,19 @@ class RunResult:
     steps: int
 
 
-def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = None) -> RunResult:
+def settle_times(cfg: Config, duration_s: float) -> tuple[float, float]:
+    """When the settled figures start (position, attitude): ``sim.settle_time_s`` and
+    ``sim.att_settle_time_s``, but a run shorter than twice them is judged on its second
+    half (as ``fly`` judges a short flight), so that it has settled figures at all."""
+    half = 0.5 * duration_s
+    return min(cfg.sim.settle_time_s, half), min(cfg.sim.att_settle_time_s, half)
+
+
+def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = None,
+                    progress=None) -> RunResult:
     """Fly ``controller`` (default: the paper's cascade) on the plant for ``duration_s``.
+    ``progress(phase, t_s, pos_err_m)``, if given, is called every simulated second (it
+    decides itself whether to print).
 
     The controller runs at ``controller.rate_hz``; between control steps its torque and thrust
     are held (through the mixer and motor lag when ``sim.motors`` is on). Stops early on NaN.
@@ -222,6 +233,7 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     measure = sensor.measure_arrays
     update = getattr(controller, "update", None)
     step = plant.step
+    every = max(1, int(round(1.0 / dt_ctrl)))
     for k in range(steps + 1):
         # the truth of the plant (what Plant.truth() holds), without building a Truth
         x = plant.x
@@ -259,6 +271,8 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
         r_on_ground(plant.on_ground)
         if nan or k == steps:
             break
+        if progress is not None and k % every == 0:
+            progress("simulate", t, float(np.linalg.norm(pos - ref.pos_ned_m)))
         for _ in range(n_sub):
             step(dt_phys)
         if not all(map(isfinite, plant.x)):
@@ -283,8 +297,9 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
                   "rate_cmd": vec["rate_cmd"], "rotor": X[:, 13:17], "saturated": sat_col, "on_ground": ground_col})
     a = rec.array
     K_hat0 = getattr(getattr(cfg, "attitude", None), "K_hat0", (0.0,))
+    settle_s, att_settle_s = settle_times(cfg, duration)
     fig = flight_figures(a("t"), a("e_pos"), a("e_att"), a("s"), a("torque"), a("K_hat"), a("n_hat"),
-                         a("saturated"), a("pos"), cfg.sim.settle_time_s, cfg.sim.att_settle_time_s,
+                         a("saturated"), a("pos"), settle_s, att_settle_s,
                          cfg.acceptance.reach_threshold, cfg.attitude.mu1, float(min(K_hat0)),
                          plant.ground_contacts, nan)
     return RunResult(fig, rec, plant.truth(), len(rec.columns.get("t", [])))
