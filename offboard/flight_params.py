@@ -30,7 +30,10 @@ class MissionParams:
     takeoff: bool = True  # climb to the trajectory start when on the ground
     takeoff_speed_m_s: float = _f(0.8, gt=0.0)  # peak speed of the min-jerk climb
     takeoff_time_min_s: float = _f(4.0, gt=0.0)
-    takeoff_settle_s: float = _f(1.0, ge=0.0)  # hover at the start point before the trajectory
+    # the last part of the take-off: from rest at the trajectory's start point into the
+    # trajectory's motion (mission.LeadIn); 1 s was too quick for the bundled vehicle (+-2.5 deg
+    # of roll ringing in the demo), 3 s keeps the attitude error below 0.25 deg
+    takeoff_settle_s: float = _f(3.0, ge=0.0)
     takeoff_climb_m: float = _f(1.0, gt=0.0)  # ground start: straight up this far before moving across
     liftoff_height_m: float = _f(0.1, gt=0.0)  # risen this far above the start: off the ground
     liftoff_speed_m_s: float = _f(0.3, gt=0.0)  # or climbing this fast

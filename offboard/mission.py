@@ -106,7 +106,9 @@ class LeadIn(Trajectory):
     continuous up to its jerk where FLY takes over, so the desired attitude (from the
     acceleration) and its rate (from the jerk) are too. (Ending at rest instead, the paper's
     trajectory starts with 0.17 m/s^2 of acceleration: a 0.9 deg step of the desired tilt,
-    which the desired-rate filter turned into a 28 N m roll-torque spike.)"""
+    which the desired-rate filter turned into a 28 N m roll-torque spike. With the default
+    3 s, ``offboard demo`` stays below 1.6 N m and 0.21 deg of attitude error around the
+    switch; a 1 s lead-in rang at +-11 N m and +-2.5 deg of roll on the bundled vehicle.)"""
 
     def __init__(self, path: Trajectory, first: Reference, t_start_s: float, lead_s: float) -> None:
         self.path, self.t0, self.T = path, float(t_start_s), float(lead_s)
