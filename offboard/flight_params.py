@@ -30,7 +30,10 @@ class MissionParams:
     takeoff: bool = True  # climb to the trajectory start when on the ground
     takeoff_speed_m_s: float = _f(0.8, gt=0.0)  # peak speed of the min-jerk climb
     takeoff_time_min_s: float = _f(4.0, gt=0.0)
-    takeoff_settle_s: float = _f(1.0, ge=0.0)  # hover at the start point before the trajectory
+    # the last part of the take-off: from rest at the trajectory's start point into the
+    # trajectory's motion (mission.LeadIn); 1 s was too quick for the bundled vehicle (+-2.5 deg
+    # of roll ringing in the demo), 3 s keeps the attitude error below 0.25 deg
+    takeoff_settle_s: float = _f(3.0, ge=0.0)
     takeoff_climb_m: float = _f(1.0, gt=0.0)  # ground start: straight up this far before moving across
     liftoff_height_m: float = _f(0.1, gt=0.0)  # risen this far above the start: off the ground
     liftoff_speed_m_s: float = _f(0.3, gt=0.0)  # or climbing this fast
@@ -102,7 +105,7 @@ class SafetyParams:
 class LinkParams:
     """Discovery and telemetry requests."""
 
-    heartbeat_timeout_s: float = _f(5.0, gt=0.0)
+    heartbeat_timeout_s: float = _f(30.0, gt=0.0)  # PX4 SITL may take tens of seconds to boot
     request_intervals: bool = True  # MAV_CMD_SET_MESSAGE_INTERVAL for what the loop needs
     state_rate_hz: Optional[float] = _f(None, gt=0.0)  # None: the loop rate (capped at 250)
     sysid: int = _f(255, ge=1, le=255)
@@ -216,13 +219,13 @@ def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> Fligh
     base_over = [o for o in overrides if o.split("=", 1)[0].split(".")[0].strip() not in _SECTIONS]
     flight_over = [o for o in overrides if o not in base_over]
     data = _config.load_tree(path)
+    origins = data.get(_config.ORIGINS, {})
     data = _config.apply_overrides(data, flight_over)
     flight_data = {k: data.pop(k) for k in _SECTIONS if k in data}
     try:
         flight = _config.build(FlightParams, flight_data)
     except _config.ConfigError as exc:
-        origin = f"{path} (with --set)" if flight_over else str(path)
-        raise _config.ConfigError(f"{origin}: {exc}") from None
+        raise _config.ConfigError(f"{_config.error_origin(path, origins, str(exc), flight_over)}: {exc}") from None
     base = _config.config_from_tree(path, data, base_over)  # the rest: load_config's own checks
     return FlightConfig(base, flight)
 
