@@ -1,4 +1,4 @@
-# Scenario set of `offboard compare` (issue 5). Each scenario is a name and a list of `--set`
+# Scenario set of `offboard compare`. Each scenario is a name and a list of `--set`
 # overrides on the base preset; every controller flies every scenario with the same config,
 # hence the same seed (sim.seed) and the same sensor noise sequence.
 #

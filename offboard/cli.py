@@ -213,7 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=cmd_plot)
     c = sub.add_parser("compare", help="every controller on every scenario (in-process, same seed): table and plots")
     c.add_argument("--scenarios", default="config/scenarios.yaml", help="scenario file (default: %(default)s)")
-    c.add_argument("--controllers", default="abc_aftsmc,euler_ftsmc,px4_cascade,geometric",
+    from offboard.compare import CONTROLLERS
+
+    c.add_argument("--controllers", default=",".join(CONTROLLERS),
                    help="comma-separated (default: %(default)s)")
     c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
     c.add_argument("--duration", type=float, default=None, help="seconds, for every scenario (default: the file's)")

@@ -1,6 +1,10 @@
 """`offboard compare`: every controller on every scenario of a scenario file, same seed, one
-table (issue 5). An edge module, like the CLI: it brings the controllers and the in-process
+table. An edge module, like the CLI: it brings the controllers and the in-process
 simulator (``sim_bridge.closed_loop``) together; the pure core never imports it.
+
+Every controller flies with the same actuator limits (``ActuatorLimit``). ``CONTROLLERS`` is
+the registry and ``make_controller(name, cfg)`` builds one from a config; each takes its gains
+from the config (docs/comparison.md lists the keys).
 
 Figures per (scenario, controller), all computed here from the run's record so that they mean
 the same for every controller:
@@ -10,7 +14,9 @@ the same for every controller:
   the vehicle falls while inverted); a run that ends before the settle time (``--duration``)
   is judged on its second half;
 - ``att_err_max_deg``: largest attitude error angle 2 acos|q_d . q| after ``sim.att_settle_time_s``
-  (q_d is what the controller asked for; in attitude-only scenarios the reference itself);
+  (q_d is each controller's own attitude target, ``ControlOutput.q_d_wxyz``: the Euler
+  FTSMC's is its roll/pitch/yaw eta_d, the PX4 cascade's its q_sp, Lee's its R_d; in
+  attitude-only scenarios the reference itself);
 - ``reach_time_s``: when the error (position, or attitude in attitude-only scenarios) enters
   and stays within the file's ``reach`` tolerance; None if it never does;
 - ``torque_tv``: total variation of the commanded torque per second [N m/s];
@@ -36,14 +42,78 @@ import numpy as np
 
 from offboard.config import ConfigError, _read_yaml, load_config
 
-CONTROLLERS = ("abc_aftsmc", "euler_ftsmc", "px4_cascade", "geometric")
+CONTROLLERS = ("abc_aftsmc", "abc_aftsmc_paper", "euler_ftsmc", "px4_cascade", "geometric", "geometric_integral")
 OURS = "abc_aftsmc"
+OURS_PUBLISHED = "abc_aftsmc_paper"  # ours too: never the "best baseline"
+# "ours as published": the cascade with the position and attitude sections of this preset
+PAPER_PRESET = Path(__file__).resolve().parent.parent / "config" / "paper.yaml"
+
+
+def paper_laws(cfg):
+    """``cfg`` with its ``position`` and ``attitude`` sections (the laws and their gains)
+    replaced by those of the paper preset (``config/paper.yaml``): the paper's Step 4
+    position law, no bias, no thrust projection, its switch of Delta, Table 3's gains, no
+    anti-windup; the vehicle, the rates and the plant stay the scenario's."""
+    from dataclasses import replace
+
+    path = PAPER_PRESET
+    if not path.exists():  # installed package: the presets ship as offboard/presets
+        path = Path(__file__).resolve().parent / "presets" / "paper.yaml"
+    paper = load_config(path)
+    return replace(cfg, position=paper.position, attitude=paper.attitude)
+
+
+class ActuatorLimit:
+    """The same actuator limits for every controller: with ``sim.motors`` off the plant
+    takes the wrench as commanded, so the torque is clamped per axis to the rotors'
+    authority (``px4.torque_max_nm``, what the mixer could make about mid-range thrust) and
+    the thrust to [0, the rotors' maximum]; with the motors on the mixer limits every
+    controller alike and nothing is clamped here. The PX4 cascade clamps to the same
+    authority itself (its normalized output); the others did not, so on a motors-off base
+    the PX4 and geometric rows met limits the others did not."""
+
+    def __init__(self, ctrl, cfg):
+        from offboard.allocation import ThrustCurve, allocation_matrix
+        from offboard.control.px4 import torque_max_nm
+
+        v = cfg.vehicle
+        self.inner = ctrl
+        self.name = ctrl.name
+        self.tau_max = torque_max_nm(allocation_matrix(v), v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s)
+        self.thrust_max_n = min(v.thrust_max_n, ThrustCurve.for_vehicle(v, cfg.gravity_m_s2).thrust_max_n)
+
+    def _limit(self, out):
+        tq = np.clip(out.torque_frd_nm, -self.tau_max, self.tau_max)
+        F = min(max(out.thrust_n, 0.0), self.thrust_max_n)
+        if F == out.thrust_n and np.array_equal(tq, out.torque_frd_nm):
+            return out
+        from dataclasses import replace
+
+        return replace(out, torque_frd_nm=tq, thrust_n=F,
+                       limits=out.limits._replace(torque_clamped=True) if hasattr(out.limits, "_replace") else out.limits)
+
+    def update(self, state, ref, dt_s):
+        return self._limit(self.inner.update(state, ref, dt_s))
+
+    def update_attitude(self, state, q_d, w_d, w_d_dot, thrust_n, dt_s):
+        from sim_bridge.closed_loop import attitude_step
+
+        return self._limit(attitude_step(self.inner, state, q_d, w_d, w_d_dot, thrust_n, dt_s))
+
+    def reset(self):
+        self.inner.reset()
 
 
 def make_controller(name: str, cfg):
+    """A controller of ``CONTROLLERS`` built from ``cfg`` (its gains: see docs/comparison.md)."""
     if name == "abc_aftsmc":
         from offboard.control.cascade import Cascade
         return Cascade(cfg)
+    if name == "abc_aftsmc_paper":
+        from offboard.control.cascade import Cascade
+        c = Cascade(paper_laws(cfg))
+        c.name = "abc_aftsmc_paper"
+        return c
     if name == "euler_ftsmc":
         from offboard.control.euler_ftsmc import EulerFTSMC
         return EulerFTSMC(cfg)
@@ -53,7 +123,17 @@ def make_controller(name: str, cfg):
     if name == "geometric":
         from offboard.control.geometric import GeometricSE3
         return GeometricSE3(cfg)
+    if name == "geometric_integral":
+        from offboard.control.geometric import GeometricIntegral
+        return GeometricIntegral(cfg)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+
+
+def limited_controller(name: str, cfg):
+    """``make_controller`` behind the actuator limits every row of compare flies with
+    (``ActuatorLimit``: only with ``sim.motors`` off; with the motors on, the mixer)."""
+    ctrl = make_controller(name, cfg)
+    return ctrl if cfg.sim.motors else ActuatorLimit(ctrl, cfg)
 
 
 # --- scenario file ---------------------------------------------------------------------------
@@ -182,7 +262,7 @@ def run_task(task: Task) -> dict:
     from sim_bridge.closed_loop import run_closed_loop
 
     cfg = load_config(task.base, list(task.overrides))
-    ctrl = make_controller(task.controller, cfg)
+    ctrl = limited_controller(task.controller, cfg)
     t0 = time.perf_counter()
     res = run_closed_loop(cfg, ctrl, duration_s=task.duration_s)
     wall = time.perf_counter() - t0
@@ -205,7 +285,10 @@ def run_task(task: Task) -> dict:
     if fig.nan or not np.all(np.isfinite(e_pos)):
         failure = "nan"
     else:
-        on = a("on_ground") > 0.5
+        # ground contact: resting (on_ground), or within 2 cm of the ground at a control step
+        # (touching while the thrust still lifts: the plant stops the sinking without setting
+        # on_ground, and lifts off again within the step; an impact all the same)
+        on = (a("on_ground") > 0.5) | ((a("pos")[:, 2] >= cfg.sim.ground_down_m - 0.02) if cfg.sim.ground else False)
         vel = a("vel")
         for k in np.nonzero(on[1:] & ~on[:-1])[0]:
             if float(np.linalg.norm(vel[k])) > crash_v:
@@ -303,10 +386,14 @@ def summarize(rows: list[dict]) -> dict:
         rs = [r for r in rows if r["scenario"] == sc]
         key = "att_err_max_deg" if rs[0]["kind"] == "attitude" else "pos_rmse_settled_m"
         ours = next((r for r in rs if r["controller"] == OURS), None)
-        base = [r for r in rs if r["controller"] != OURS and r["failure"] is None and r[key] is not None]
+        paper = next((r for r in rs if r["controller"] == OURS_PUBLISHED), None)
+        base = [r for r in rs if r["controller"] not in (OURS, OURS_PUBLISHED) and r["failure"] is None
+                and r[key] is not None]
         best = min(base, key=lambda r: r[key]) if base else None
         entry = {"metric": key, "ours": ours[key] if ours else None, "ours_failure": ours["failure"] if ours else None,
-                 "best_baseline": best["controller"] if best else None, "best": best[key] if best else None}
+                 "best_baseline": best["controller"] if best else None, "best": best[key] if best else None,
+                 "ours_paper": paper[key] if paper else None,
+                 "ours_paper_failure": paper["failure"] if paper else None}
         if entry["ours"] is not None and entry["best"]:
             entry["ratio"] = entry["ours"] / entry["best"]
         out[sc] = entry
@@ -344,8 +431,9 @@ def write_plots(result: dict, out_dir: Path) -> list[Path]:
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    styles = {"abc_aftsmc": ("tab:blue", "--"), "euler_ftsmc": ("tab:red", "-"), "px4_cascade": ("tab:green", "-"),
-              "geometric": ("tab:purple", "-")}
+    styles = {"abc_aftsmc": ("tab:blue", "--"), "abc_aftsmc_paper": ("tab:cyan", ":"),
+              "euler_ftsmc": ("tab:red", "-"), "px4_cascade": ("tab:green", "-"),
+              "geometric": ("tab:purple", "-"), "geometric_integral": ("tab:orange", "-")}
     for sc in dict.fromkeys(r["scenario"] for r in result["rows"]):
         rs = [r for r in result["rows"] if r["scenario"] == sc and r["run"] == 0]
         att = rs[0]["kind"] == "attitude"
@@ -460,5 +548,5 @@ def strip_traces(result: dict) -> dict:
 
 
 __all__ = ["CONTROLLERS", "Scenario", "ScenarioSet", "Task", "compare", "load_scenarios", "make_controller",
-           "markdown_table", "monte_carlo", "monte_carlo_table", "run_task", "strip_traces", "summarize",
+           "markdown_table", "monte_carlo", "limited_controller", "ActuatorLimit", "paper_laws", "monte_carlo_table", "run_task", "strip_traces", "summarize",
            "write_plots", "MonteCarloSpec", "progress_bar"]

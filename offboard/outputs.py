@@ -4,8 +4,13 @@
 - ``rates``: SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude), body rates FRD [rad/s] =
   the sliding-manifold rate ``w_cmd``, thrust 0..1 through the thrust curve.
 - ``attitude``: SET_ATTITUDE_TARGET with ``q_d`` (FRD in NED, [w,x,y,z]) and thrust. PX4:
-  type mask 3 with the yaw-rate feed-forward (the body z component of ``w_d``; mask 7 would
-  drop it). ArduCopter: type mask 0 with all three body rates of ``w_d`` as feed-forward
+  type mask 3 with the yaw-rate feed-forward (mask 7 would drop it). PX4 does not read
+  ``body_yaw_rate`` as a body rate in this mask: mavlink_receiver.cpp
+  (``handle_message_set_attitude_target``) copies it to ``yaw_sp_move_rate``, and
+  mc_att_control's AttitudeControl.cpp adds it as a rotation about the *world* z axis
+  (``q.inversed().dcm_z() * yawspeed_setpoint``). So the field carries the world-z (NED
+  down) component of the desired angular velocity, e3 . R(q_d) w_d
+  (:func:`world_yaw_rate`), not w_d's body z component (they differ once q_d is tilted). ArduCopter: type mask 0 with all three body rates of ``w_d`` as feed-forward
   (its ``input_quaternion(q, ang_vel_body)``): it takes all three rates or none, and a
   partial mask such as 3 re-initialises GUIDED on every message.
 - ``torque``: SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..2] = torque / the vehicle's
@@ -49,12 +54,22 @@ def torque_authority_nm(v: VehicleParams) -> np.ndarray:
     return 0.5 * np.abs(allocation_matrix(v)[1:4]).sum(axis=1) * span
 
 
+def world_yaw_rate(q_d_wxyz, w_d_frd_rad_s) -> float:
+    """e3 . R(q_d) w_d [rad/s]: the world (NED) z component of the body rate w_d of q_d, the
+    yaw-rate feed-forward as PX4 applies it (module docstring)."""
+    w, x, y, z = (float(c) for c in q_d_wxyz)
+    n = w * w + x * x + y * y + z * z
+    p, q, r = (float(c) for c in w_d_frd_rad_s)
+    # third row of R(q) for a unit q, scaled by 1/|q|^2
+    return (2.0 * (x * z - w * y) * p + 2.0 * (y * z + w * x) * q + (w * w - x * x - y * y + z * z) * r) / n
+
+
 def command_of(out: ControlOutput, authority_nm: np.ndarray) -> Command:
     """The link-level command of one controller step (limits come later, SafetyGuard)."""
     return Command(
         rate_frd_rad_s=np.asarray(out.rate_cmd_frd_rad_s, dtype=float),
         q_d_wxyz=np.asarray(out.q_d_wxyz, dtype=float),
-        yaw_rate_rad_s=float(out.w_d_frd_rad_s[2]),
+        yaw_rate_rad_s=world_yaw_rate(out.q_d_wxyz, out.w_d_frd_rad_s),
         torque_norm=np.asarray(out.torque_frd_nm, dtype=float) / authority_nm,
         thrust_norm=float(out.thrust_norm),
         rate_ff_frd_rad_s=np.asarray(out.w_d_frd_rad_s, dtype=float),

@@ -232,6 +232,56 @@ class Acceptance:
     reach_threshold: float = _f(0.01, gt=0.0)  # |s| below this counts as reached
 
 
+# --- baselines of `offboard compare` --------------------------------------------------------
+
+@dataclass(frozen=True)
+class PX4BaselineGains:
+    """Gains of the ``px4_cascade`` baseline, by PX4 parameter name (defaults: PX4's own,
+    ``offboard.control.px4``). Rate gains in PX4's normalized-torque units."""
+
+    mpc_xy_p: float = _f(0.95, ge=0.0)  # [1/s]
+    mpc_z_p: float = _f(1.0, ge=0.0)  # [1/s]
+    mpc_xy_vel_p_acc: float = _f(1.8, gt=0.0)  # [1/s]
+    mpc_xy_vel_i_acc: float = _f(0.4, ge=0.0)  # [1/s^2]
+    mpc_xy_vel_d_acc: float = _f(0.2, ge=0.0)  # [-]
+    mpc_z_vel_p_acc: float = _f(4.0, gt=0.0)  # [1/s]
+    mpc_z_vel_i_acc: float = _f(2.0, ge=0.0)  # [1/s^2]
+    mpc_z_vel_d_acc: float = _f(0.0, ge=0.0)  # [-]
+    mpc_thr_xy_marg: float = _f(0.3, ge=0.0, le=0.5)  # [normalized thrust]
+    mpc_veld_lp_hz: float = _f(5.0, gt=0.0)  # [Hz]
+    mpc_tiltmax_air_deg: float = _f(45.0, gt=0.0, lt=90.0)
+    mc_att_p: Vec3 = _f((6.5, 6.5, 2.8), ge=0.0)  # MC_ROLL_P, MC_PITCH_P, MC_YAW_P [1/s]
+    mc_yaw_weight: float = _f(0.4, ge=0.0, le=1.0)
+    mc_rate_p: Vec3 = _f((0.15, 0.15, 0.2), ge=0.0)  # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    mc_rate_i: Vec3 = _f((0.2, 0.2, 0.1), ge=0.0)  # MC_*RATE_I
+    mc_rate_d: Vec3 = _f((0.003, 0.003, 0.0), ge=0.0)  # MC_*RATE_D
+
+
+@dataclass(frozen=True)
+class GeometricBaselineGains:
+    """Gains of the ``geometric`` (Lee et al. 2010) and ``geometric_integral`` (Goodarzi,
+    Lee & Lee 2013) baselines. A gain left out (None) is Lee's example scaled to the vehicle
+    (``offboard.control.geometric``)."""
+
+    kx_n_m: Optional[Vec3] = _f(None, ge=0.0)
+    kv_n_s_m: Optional[Vec3] = _f(None, ge=0.0)
+    kR_nm_rad: Optional[Vec3] = _f(None, ge=0.0)
+    kW_nm_s_rad: Optional[Vec3] = _f(None, ge=0.0)
+    # integral terms (geometric_integral only): None = the scaled defaults of that module
+    ki_n_m: Optional[Vec3] = _f(None, ge=0.0)  # position: -ki sat(e_i), e_i = int(e_v + c1 e_x)
+    c1_1_s: Optional[float] = _f(None, ge=0.0)  # [1/s]
+    ki_sat_n: Optional[float] = _f(None, gt=0.0)  # |ki e_i| bound per axis [N]
+    kI_nm_rad: Optional[Vec3] = _f(None, ge=0.0)  # attitude: -kI e_I, e_I = int(e_W + c2 e_R)
+    c2_1_s: Optional[float] = _f(None, ge=0.0)  # [1/s]
+    kI_sat_nm: Optional[float] = _f(None, gt=0.0)  # |kI e_I| bound per axis [N m]
+
+
+@dataclass(frozen=True)
+class BaselineGains:
+    px4: PX4BaselineGains = PX4BaselineGains()
+    geometric: GeometricBaselineGains = GeometricBaselineGains()
+
+
 @dataclass(frozen=True)
 class Config:
     gravity_m_s2: float = _f(9.8, gt=0.0)  # one value of g per preset
@@ -242,3 +292,4 @@ class Config:
     trajectory: TrajectoryConfig = TrajectoryConfig()
     sim: SimConfig = SimConfig()
     acceptance: Acceptance = Acceptance()
+    baselines: BaselineGains = BaselineGains()  # only `offboard compare`'s baselines read it

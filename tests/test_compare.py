@@ -112,14 +112,14 @@ def test_cli_user_mistakes_are_one_line_exit_2(argv, needle, capsys):
 
 
 def test_failure_classes_crash_and_ok():
-    # T/W 1.4 from 5.7 m away: the PX4 cascade tilts to 45 deg at full thrust and hits the
-    # ground 1 m below within 3 s at more than 2 m/s; ours on the nominal vehicle does not.
+    # Falling at 8 m/s, 1 m above the ground: full thrust (T/W 2.5) needs 2.2 m to stop it,
+    # so the PX4 cascade hits the ground faster than 2 m/s; ours from rest does not.
     th = (5.0, 30.0, 2.0, 0.1, 5.0)
     base = str(ROOT / "config" / "default.yaml")
     crash = cmp.run_task(cmp.Task("t", "px4_cascade", base, ("sim.initial.pos_ned_m=[0, 0, -1]",
-                                                           "vehicle.rotor_speed_max_rad_s=750"), 3.0, 0.0, th))
+                                                           "sim.initial.vel_ned_m_s=[0, 0, 8]"), 3.0, 0.0, th))
     ok = cmp.run_task(cmp.Task("t", "abc_aftsmc", base, ("sim.initial.pos_ned_m=[0, 0, -1]",), 3.0, 0.0, th))
-    assert crash["failure"] == "crash" and crash["saturated_fraction"] > 0.9
+    assert crash["failure"] == "crash"
     assert ok["failure"] is None and ok["reach_time_s"] is None  # still 0.8 m away at 3 s
 
 

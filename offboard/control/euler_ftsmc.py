@@ -22,7 +22,7 @@ the paper's text at hand, so no equation numbers are cited from it):
 
 What we chose, where the 2019 paper's details are not known to us (documented, not guessed
 as theirs): Labbadi's model writes the rotational dynamics directly in Euler angles with the
-small-angle assumption (Euler rates = body rates). Issue 5 asks for the singularity to be
+small-angle assumption (Euler rates = body rates). The comparison needs the singularity to be
 real, so we use the exact Euler kinematics instead:
       eta_dot = T(eta) w,  T = [[1, s_phi t_th, c_phi t_th], [0, c_phi, -s_phi],
                                 [0, s_phi / c_th, c_phi / c_th]]
@@ -35,7 +35,9 @@ real, so we use the exact Euler kinematics instead:
   surface, hence the torque, blows up: the kinematic singularity of the paper's Section 1.
   The angles are the aerospace ZYX set of the measured quaternion (roll and yaw wrapped to
   [-pi, pi], e wrapped too). Desired rates: in flight, eta_d_dot and eta_d_ddot from a
-  critically damped second-order filter on eta_d (the same wn as the cascade's D12 filter);
+  critically damped second-order filter on eta_d (the same wn as the cascade's D12 filter,
+  and like it integrated exactly for an input ramping over the step: a held input biases
+  eta_d_ddot by a sawtooth of wn^2 |eta_d_dot| dt / 2, which crashed this law at 50 Hz);
   in the attitude-reference mode, exactly from q_d's rates, eta_d_dot = T(eta_d) w_d,
   eta_d_ddot = T(eta_d) w_d_dot + T_dot(eta_d) w_d (singular at theta_d = 90 deg, as it must be).
 - Gains (not given to us): matched to the preset's AFTSMC manifold near hover, so that both
@@ -43,7 +45,15 @@ real, so we use the exact Euler kinematics instead:
   gamma2 Delta(e_q) with e_q ~ angle / 2 and M ~ 1.5 I reads per axis
   w + gamma1/3 angle + gamma2 / (1.5 2^r) angle^r, hence alpha = gamma1 / 3,
   beta = gamma2 / (1.5 2^r), k1 = mu1, k2 = max(K_hat0) / 1.5, rho = 0.5, and the yaw gains
-  times ``attitude.yaw_gain_scale``.
+  times ``attitude.yaw_gain_scale``. They are configured through those keys (``attitude.*``
+  and, for the shared position loop, ``position.*``).
+- Attitude target: the output's ``q_d`` is the quaternion of eta_d (roll, pitch and the ZYX
+  yaw this law servoes), so that its attitude error is scored against what it tracks.
+
+Leaves out: Labbadi & Cherkaoui's own position law and adaptive laws of the attitude loop
+(the shared ABC position loop stands in), their small-angle model (replaced by the exact
+Euler kinematics above), any torque or rotor-saturation handling (none is published; the
+rotors limit it in the simulator like every other controller), and their gain values.
 """
 
 from __future__ import annotations
@@ -55,6 +65,7 @@ import numpy as np
 
 from offboard.allocation import ThrustCurve
 from offboard.control.position import AdaptiveBackstepping
+from offboard.geometry import q_from_euler_rpy
 from offboard.params import Config
 from offboard.types import ControlOutput, Limits, Reference, VehicleState
 
@@ -124,8 +135,11 @@ def body_from_euler(phi: float, theta: float, v) -> tuple[float, float, float]:
 
 
 class _AngleFilter:
-    """Critically damped (zeta given) second-order filter per angle, exact for a held input:
-    y'' = wn^2 (u - y) - 2 zeta wn y'. Unwraps the input to stay continuous."""
+    """Critically damped (zeta given) second-order filter per angle,
+    y'' = wn^2 (u - y) - 2 zeta wn y', integrated exactly for an input that ramps from the
+    previous step's value to this one over the step (first-order hold), as the cascade's
+    ``DesiredRateFilter``: a held input would bias y'' by wn^2 |u'| dt / 2 (a sawtooth), which
+    at 50 Hz with wn = 40 rad/s is as large as the signal. Unwraps the input to stay continuous."""
 
     def __init__(self, wn: float, zeta: float):
         self.wn, self.zeta = wn, zeta
@@ -134,14 +148,18 @@ class _AngleFilter:
 
     def reset(self) -> None:
         self.y = None
+        self.u_prev = None
         self.yd = [0.0, 0.0, 0.0]
 
     def update(self, u, dt: float):
         if self.y is None:
             self.y = list(u)
+            self.u_prev = list(u)
             return [0.0] * 3, [0.0] * 3
         u = [self.y[i] + _wrap(u[i] - self.y[i]) for i in range(3)]
         wn, z = self.wn, self.zeta
+        if dt <= 0.0:
+            return list(self.yd), [0.0] * 3
         if dt != self._h:  # exp(A dt), A = [[0, 1], [-wn^2, -2 z wn]] (z = 1: repeated root)
             ex = math.exp(-z * wn * dt)
             if abs(z - 1.0) < 1e-9:
@@ -154,12 +172,17 @@ class _AngleFilter:
                 self._phi = (ex * (c + sn * z * wn), ex * sn, -ex * sn * wn * wn, ex * (c - sn * z * wn))
             self._h = dt
         p00, p01, p10, p11 = self._phi
+        k_v = 2.0 * z / wn  # for u = u0 + v t: e = y - u + k_v v obeys the homogeneous equation
         acc = [0.0] * 3
         for i in range(3):
-            e, ed = self.y[i] - u[i], self.yd[i]
+            # the previous input, unwrapped next to this one
+            u0 = u[i] - _wrap(u[i] - self.u_prev[i])
+            v = (u[i] - u0) / dt
+            e, ed = self.y[i] - u0 + k_v * v, self.yd[i] - v
             e, ed = p00 * e + p01 * ed, p10 * e + p11 * ed
-            self.y[i], self.yd[i] = e + u[i], ed
-            acc[i] = -wn * wn * e - 2.0 * z * wn * ed
+            self.y[i], self.yd[i] = e + u[i] - k_v * v, ed + v
+            acc[i] = wn * wn * (u[i] - self.y[i]) - 2.0 * z * wn * self.yd[i]
+        self.u_prev = u
         return list(self.yd), acc
 
 
@@ -210,7 +233,12 @@ class EulerFTSMC:
         s_phi = b3x * sy - b3y * cy
         eta_d = (math.asin(max(-1.0, min(1.0, s_phi))), math.atan2(b3x * cy + b3y * sy, b3z), yaw)
         eta_d_dot, eta_d_ddot = self.filter.update(eta_d, dt_s)
-        out = self._attitude(state, eta_d, eta_d_dot, eta_d_ddot, pos.q_d_wxyz, pos.thrust_n,
+        # the attitude this law tracks is eta_d itself (roll, pitch and the ZYX yaw), not the
+        # position loop's q_d (tilt composed after the yaw: a different heading when tilted)
+        q_d = q_from_euler_rpy(*eta_d)
+        if q_d[0] < 0.0:
+            q_d = -q_d
+        out = self._attitude(state, eta_d, eta_d_dot, eta_d_ddot, q_d, pos.thrust_n,
                              pos.e_pos_ned_m, pos.e_vel_ned_m_s, pos.n_hat, pos.d_hat,
                              Limits(pos.tilt_clamped, pos.thrust_clamped, pos.n_hat_clamped, False, pos.bias_clamped))
         if out.valid:

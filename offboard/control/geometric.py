@@ -1,5 +1,6 @@
 """Geometric tracking controller on SE(3): T. Lee, M. Leok, N. H. McClamroch, "Geometric
-tracking control of a quadrotor UAV on SE(3)", IEEE CDC 2010. A baseline for issue 5, with
+tracking control of a quadrotor UAV on SE(3)", IEEE CDC 2010; and, as ``GeometricIntegral``,
+its nonlinear PID of Goodarzi, Lee & Lee 2013 (see that class). Baselines of compare, with
 the interface of ``offboard.control.cascade.Cascade``. Pure, Python floats in the step.
 
 Lee et al. write the model with e3 pointing down, ``m x_ddot = m g e3 - f R e3`` and
@@ -31,7 +32,13 @@ same factor as the roll wn (kx = m wn_p^2, kv = 2 0.7 m wn_p). On the X500 this 
 numbers; on the paper's 3 kg vehicle (17 rad/s^2 of roll authority, 0.2 in yaw) it gives
 wn = 5.8 rad/s (roll, pitch), 0.6 rad/s (yaw), 2.2 rad/s (position). With Lee's gains as
 printed (scaled by inertia only) that vehicle saturates its rotors 88 % of the time and
-diverges on the paper scenario (measured), which would be a strawman.
+diverges on the paper scenario (measured), which would be a strawman. Each gain can be
+set instead in ``baselines.geometric.*`` (kx_n_m, kv_n_s_m, kR_nm_rad, kW_nm_s_rad).
+
+Leaves out: Lee et al.'s attitude-controlled flight mode (only the position-controlled mode is
+here) and their proof's gain conditions (the gains are scaled, above), and any integral action (none in the
+2010 paper; under a mass or force error it keeps a steady offset m g dm / kx: see
+``GeometricIntegral``).
 """
 
 from __future__ import annotations
@@ -75,9 +82,14 @@ class GeometricGains:
         tmax = torque_max_nm(allocation_matrix(v), v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s)
         wn = [min(LEE_WN_ATT, math.sqrt(float(tmax[i]) / J[i] / ERR_REF_RAD)) for i in range(3)]
         wp = LEE_WN_POS * wn[0] / LEE_WN_ATT
-        return cls((m * wp * wp,) * 3, (2.0 * LEE_ZETA_POS * m * wp,) * 3,
-                   tuple(J[i] * wn[i] * wn[i] for i in range(3)),
-                   tuple(2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3)),
+        b = cfg.baselines.geometric
+
+        def pick(given, derived):
+            return tuple(float(x) for x in given) if given is not None else derived
+
+        return cls(pick(b.kx_n_m, (m * wp * wp,) * 3), pick(b.kv_n_s_m, (2.0 * LEE_ZETA_POS * m * wp,) * 3),
+                   pick(b.kR_nm_rad, tuple(J[i] * wn[i] * wn[i] for i in range(3))),
+                   pick(b.kW_nm_s_rad, tuple(2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3))),
                    cfg.position.tilt_max_rad, cfg.position.thrust_min_n, thrust_max_n)
 
 
@@ -158,6 +170,7 @@ class GeometricSE3:
     def reset(self) -> None:
         self.rate_filter.reset()
         self.last: ControlOutput | None = None
+        self._clamped = False
 
     def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
         if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(
@@ -171,6 +184,9 @@ class GeometricSE3:
         ev = [v[i] - vd[i] for i in range(3)]  # eq. 7
         f = [gn.kx_n_m[i] * ex[i] + gn.kv_n_s_m[i] * ev[i] - m * ad[i] for i in range(3)]
         f[2] += m * g  # f_des = kx e_x + kv e_v + m g e3 - m a_d
+        fi = self._position_integral(ex, ev, dt_s)
+        if fi is not None:
+            f = [f[0] + fi[0], f[1] + fi[1], f[2] + fi[2]]
         tilt_clamped = False
         if f[2] < 1e-6 or f[2] < self._cos_tilt * math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]):
             # tilt limit (beyond the paper): keep the vertical force, limit the horizontal part
@@ -201,8 +217,9 @@ class GeometricSE3:
         Rd = (b1[0], b2[0], b3[0], b1[1], b2[1], b3[1], b1[2], b2[2], b3[2])
         q_d = np.array(rot_to_quat(Rd))
         w_d, w_d_dot = self.rate_filter.update(q_d, dt_s)  # D12, as the cascade
+        self._clamped = tilt_clamped or thrust_clamped
         out = self._attitude(state, R, Rd, q_d, w_d, w_d_dot, F, np.array(ex), np.array(ev),
-                             Limits(tilt_clamped=tilt_clamped, thrust_clamped=thrust_clamped))
+                             Limits(tilt_clamped=tilt_clamped, thrust_clamped=thrust_clamped), dt_s)
         if not out.valid:
             return self._invalid()
         self.last = out
@@ -215,15 +232,26 @@ class GeometricSE3:
         qd = np.asarray(q_d, dtype=float)
         R = quat_to_rot(*state.q_wxyz.tolist())
         Rd = quat_to_rot(*qd.tolist())
-        out = self._attitude(state, R, Rd, qd, w_d, w_d_dot, thrust_n, np.zeros(3), np.zeros(3), Limits())
+        out = self._attitude(state, R, Rd, qd, w_d, w_d_dot, thrust_n, np.zeros(3), np.zeros(3), Limits(), dt_s)
         return out if out.valid else self._invalid()
 
-    def _attitude(self, state, R, Rd, q_d, w_d, w_d_dot, F, ex, ev, limits) -> ControlOutput:
+    def _position_integral(self, ex, ev, dt_s: float):
+        """Extra force [N] added to f_des (none here; ``GeometricIntegral``)."""
+        return None
+
+    def _attitude_integral(self, eR, eW, dt_s: float):
+        """Extra torque [N m] added to tau (none here; ``GeometricIntegral``)."""
+        return None
+
+    def _attitude(self, state, R, Rd, q_d, w_d, w_d_dot, F, ex, ev, limits, dt_s: float = 0.0) -> ControlOutput:
         gn = self.gains
         W = state.rate_frd_rad_s.tolist()
         tau, eR, eW, a = lee_torque(R, Rd, W, tuple(w_d.tolist()) if hasattr(w_d, "tolist") else tuple(w_d),
                                     tuple(w_d_dot.tolist()) if hasattr(w_d_dot, "tolist") else tuple(w_d_dot),
                                     self.J, gn.kR_nm_rad, gn.kW_nm_s_rad)
+        ti = self._attitude_integral(eR, eW, dt_s)
+        if ti is not None:
+            tau = (tau[0] + ti[0], tau[1] + ti[1], tau[2] + ti[2])
         # rates output: the rate at which the PD part of eq. 16 vanishes, W = R^T R_d W_d - kR/kW e_R
         rate_cmd = [a[i] - gn.kR_nm_rad[i] / gn.kW_nm_s_rad[i] * eR[i] for i in range(3)]
         qw, qx, qy, qz = state.q_wxyz.tolist()
@@ -244,3 +272,85 @@ class GeometricSE3:
             return replace(self.last, valid=False)
         z = np.zeros(3)
         return ControlOutput(False, 0.0, 0.0, z, z, np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+@dataclass(frozen=True)
+class IntegralGains:
+    ki_n_m: Vec3  # position integral gain on e_i = int(e_v + c1 e_x) [N/m]
+    c1_1_s: float
+    ki_sat_n: float  # |ki e_i| <= this per axis [N] (the paper's sat_sigma)
+    kI_nm_rad: Vec3  # attitude integral gain on e_I = int(e_W + c2 e_R) [N m/rad]
+    c2_1_s: float
+    kI_sat_nm: float  # |kI e_I| <= this per axis [N m] (beyond the paper)
+
+    @classmethod
+    def for_vehicle(cls, cfg: Config, g: GeometricGains) -> "IntegralGains":
+        """Defaults scaled like the PD gains: ki = kx / 2 and c1 = wn_pos / 2, which puts the
+        slowest closed-loop pole at 0.2 wn_pos (s^3 + 1.4 wn s^2 + 1.5 wn^2 s + 0.25 wn^3 for
+        Lee's zeta = 0.7), |ki e_i| <= 0.3 m g (a 30 % weight or force error); kI = kR / 5,
+        c2 = wn_att / 2, |kI e_I| <= kR 0.1 rad. ``baselines.geometric.*`` overrides each."""
+        b = cfg.baselines.geometric
+        m = cfg.vehicle.mass_kg
+        wp = math.sqrt(g.kx_n_m[0] / m)
+        wa = math.sqrt(g.kR_nm_rad[0] / cfg.vehicle.inertia_kg_m2[0])
+        ki = tuple(float(x) for x in b.ki_n_m) if b.ki_n_m is not None else tuple(0.5 * k for k in g.kx_n_m)
+        kI = (tuple(float(x) for x in b.kI_nm_rad) if b.kI_nm_rad is not None
+              else tuple(0.2 * k for k in g.kR_nm_rad))
+        return cls(ki, b.c1_1_s if b.c1_1_s is not None else 0.5 * wp,
+                   b.ki_sat_n if b.ki_sat_n is not None else 0.3 * m * cfg.gravity_m_s2,
+                   kI, b.c2_1_s if b.c2_1_s is not None else 0.5 * wa,
+                   b.kI_sat_nm if b.kI_sat_nm is not None else 0.1 * min(g.kR_nm_rad))
+
+
+class GeometricIntegral(GeometricSE3):
+    """Geometric nonlinear PID on SE(3): F. Goodarzi, D. Lee, T. Lee, "Geometric nonlinear
+    PID control of a quadrotor UAV on SE(3)", European Control Conference 2013
+    (arXiv:1304.6765). Lee et al.'s controller above with the paper's two integral terms:
+
+    - position (the paper's position controller, Section IV): e_i = int_0^t (e_v + c1 e_x) dt
+      and A = -kx e_x - kv e_v - ki sat_sigma(e_i) - m g e3 + m x_d_ddot, i.e. f_des = -A
+      gains + ki sat(e_i); sat_sigma bounds the integral's force (here |ki e_i| <= ki_sat_n);
+    - attitude (the paper's attitude controller, Section III): e_I = int_0^t (e_W + c2 e_R) dt
+      and M = (Lee's eq. 16) - kI e_I. (The paper writes the feed-forward as
+      (R^T R_d W_d)^ J R^T R_d W_d + J R^T R_d W_d_dot; we keep Lee's eq. 16 form, which is
+      the same up to the W x J W arrangement, so that the two rows differ only by the
+      integrals.)
+
+    The integral of e_v + c1 e_x (not of e_x alone) is the paper's choice: its Lyapunov
+    proof needs it, and the e_v part adds ki to the proportional gain. Beyond the paper: the
+    attitude integral is bounded (|kI e_I| <= kI_sat_nm) like the position one, and neither
+    integrates while the position loop's tilt or thrust limit holds (anti-windup; the paper
+    has no limits). Left out: the paper's estimate of the uncertainty bound and its proof's
+    gain conditions (the gains here are scaled, ``IntegralGains.for_vehicle``). Equation
+    numbers are not cited: the structure is the paper's, the numbering was not checked."""
+
+    name = "geometric_integral"
+
+    def __init__(self, cfg: Config, gains: GeometricGains | None = None, integral: IntegralGains | None = None):
+        super().__init__(cfg, gains)
+        self.integral_gains = integral or IntegralGains.for_vehicle(cfg, self.gains)
+
+    def reset(self) -> None:
+        super().reset()
+        self.e_i = [0.0, 0.0, 0.0]  # position integral [m]
+        self.e_I = [0.0, 0.0, 0.0]  # attitude integral [rad]
+
+    def _position_integral(self, ex, ev, dt_s: float):
+        ig = self.integral_gains
+        if dt_s > 0.0 and not self._clamped:  # the previous step's limits (anti-windup)
+            for i in range(3):
+                e = self.e_i[i] + (ev[i] + ig.c1_1_s * ex[i]) * dt_s
+                k = ig.ki_n_m[i]
+                lim = ig.ki_sat_n / k if k > 0.0 else 0.0
+                self.e_i[i] = max(-lim, min(lim, e))
+        return [ig.ki_n_m[i] * self.e_i[i] for i in range(3)]
+
+    def _attitude_integral(self, eR, eW, dt_s: float):
+        ig = self.integral_gains
+        if dt_s > 0.0 and not self._clamped:
+            for i in range(3):
+                e = self.e_I[i] + (eW[i] + ig.c2_1_s * eR[i]) * dt_s
+                k = ig.kI_nm_rad[i]
+                lim = ig.kI_sat_nm / k if k > 0.0 else 0.0
+                self.e_I[i] = max(-lim, min(lim, e))
+        return [-ig.kI_nm_rad[i] * self.e_I[i] for i in range(3)]

@@ -11,10 +11,14 @@ Structure follows PX4-Autopilot's multicopter controllers:
   the setpoint, integrator limit ``MC_RR_INT_LIM`` etc., and anti-windup: no integration in
   the direction in which the output (or the mixer downstream) is saturated; PX4 also fades
   the integration for large errors, ``i_factor = 1 - (e / 400 deg/s)^2``.
-- ``PositionVelocityPID``: ``mc_pos_control/PositionControl``: P on position -> velocity
-  setpoint (limited), PID on velocity -> acceleration setpoint, then the thrust vector from
-  the hover thrust (``MPC_THR_HOVER``), tilt limit (``MPC_TILTMAX_AIR``) and thrust limits;
-  vertical anti-windup stops integrating while the thrust is saturated in that direction.
+- ``PositionVelocityPID``: ``mc_pos_control/PositionControl/PositionControl.cpp`` (v1.14):
+  P on position -> velocity setpoint (limited), PID on velocity -> acceleration setpoint
+  with the D term on the measured acceleration (MulticopterPositionControl.cpp's
+  ``_vel_*_deriv``, a BlockDerivative low-passed at ``MPC_VELD_LP``), then the thrust vector
+  from the hover thrust (``MPC_THR_HOVER``), tilt limit (``MPC_TILTMAX_AIR``), thrust
+  limits with vertical priority keeping ``MPC_THR_XY_MARG`` for the horizontal; vertical
+  anti-windup stops integrating while the thrust is saturated in that direction, horizontal
+  tracking anti-windup unwinds what the limits took away.
   A NaN component of a setpoint means "not set" (PX4 convention): a NaN position axis is
   velocity-controlled only.
 
@@ -72,6 +76,8 @@ MPC_Z_VEL_MAX_DN = 1.5  # [m/s]
 MPC_TILTMAX_AIR_DEG = 45.0  # [deg]
 MPC_THR_MIN = 0.12  # [normalized] lowest collective thrust in flight
 MPC_THR_MAX = 1.0  # [normalized]
+MPC_THR_XY_MARG = 0.3  # [normalized] horizontal thrust margin under vertical priority
+MPC_VELD_LP_HZ = 5.0  # [Hz] low-pass of the velocity derivative (D term of the velocity loop)
 
 _RATE_I_FADE_RAD_S = math.radians(400.0)  # PX4 RateControl: integration fades out at this error
 
@@ -244,7 +250,9 @@ class PositionGains:
     tilt_max_rad: float = math.radians(MPC_TILTMAX_AIR_DEG)
     thrust_min_norm: float = MPC_THR_MIN  # as a fraction of thrust_max_n
     thrust_max_norm: float = MPC_THR_MAX
-    int_lim_m_s2: float = 5.0  # |integral| bound per axis (PX4 bounds by the thrust range)
+    int_lim_m_s2: float = 5.0  # |integral| bound of x and y (PX4: none, its tracking anti-windup bounds it)
+    thr_xy_margin_norm: float = MPC_THR_XY_MARG  # horizontal thrust kept under vertical priority
+    veld_lp_hz: float = MPC_VELD_LP_HZ  # low-pass of the measured acceleration (D term)
 
 
 @dataclass(frozen=True)
@@ -272,20 +280,40 @@ class PositionVelocityPID:
         self.hover_n = hover_thrust_n
         self.thrust_max_n = thrust_max_n
         self.g = gravity_m_s2
-        self.integral = np.zeros(3)  # [m/s^2]
-        self._vel_err_prev: Optional[np.ndarray] = None
+        self.reset()
 
     def reset(self) -> None:
-        self.integral = np.zeros(3)
-        self._vel_err_prev = None
+        self.integral = np.zeros(3)  # [m/s^2]
+        self._vel_prev: Optional[np.ndarray] = None
+        self._acc_meas = np.zeros(3)
 
     def set_hover_thrust(self, hover_thrust_n: float) -> None:
         if 0.0 < hover_thrust_n < self.thrust_max_n:
             self.hover_n = hover_thrust_n
 
+    def measured_acceleration(self, vel_ned_m_s: np.ndarray, dt_s: float) -> np.ndarray:
+        """PX4 MulticopterPositionControl's ``_vel_{x,y,z}_deriv`` (a BlockDerivative with the
+        MPC_VELD_LP cutoff): the finite difference of the measured velocity through a
+        first-order low-pass, a = b / (1 + b) with b = 2 pi f_c dt; zero on the first step."""
+        if self._vel_prev is not None and dt_s > 0.0:
+            b = 2.0 * math.pi * self.gains.veld_lp_hz * dt_s
+            a = b / (1.0 + b)
+            self._acc_meas = self._acc_meas + a * ((vel_ned_m_s - self._vel_prev) / dt_s - self._acc_meas)
+        self._vel_prev = np.array(vel_ned_m_s, dtype=float)
+        return self._acc_meas
+
     def update(self, pos_ned_m, vel_ned_m_s, pos_sp_ned_m, vel_ff_ned_m_s, yaw_sp_rad: float, dt_s: float,
                acc_ff_ned_m_s2=(0.0, 0.0, 0.0)) -> PositionOutput:
-        """NaN in ``pos_sp`` = that axis not position-controlled; NaN in ``vel_ff`` = 0."""
+        """NaN in ``pos_sp`` = that axis not position-controlled; NaN in ``vel_ff`` = 0.
+
+        PX4 PositionControl::_velocityControl and _accelerationControl (PX4-Autopilot
+        src/modules/mc_pos_control/PositionControl/PositionControl.cpp, v1.14):
+        acc = P e_v + I - D a_meas + acc_ff (D on the filtered measured acceleration, not on
+        the error); the thrust vector T = (F_hover / g) (g e3 - acc) with the tilt limit;
+        vertical anti-windup (no integration towards a saturated vertical thrust); vertical
+        priority: T_z is capped to leave MPC_THR_XY_MARG of horizontal thrust, then T_xy to
+        what remains of the maximum; horizontal tracking anti-windup (Rundqwist 1990):
+        e_v,xy -= (2 / P_xy) (acc_xy - acc_xy of the limited T); |I_z| <= g."""
         gn = self.gains
         pos = np.asarray(pos_ned_m, dtype=float)
         vel = np.asarray(vel_ned_m_s, dtype=float)
@@ -304,37 +332,58 @@ class PositionVelocityPID:
             vel_sp[:2] *= gn.vel_max_xy_m_s / vxy
         vel_sp[2] = _clamp(vel_sp[2], -gn.vel_max_up_m_s, gn.vel_max_down_m_s)
         e_v = vel_sp - vel
-        d_e = np.zeros(3) if (self._vel_err_prev is None or dt_s <= 0.0) else (e_v - self._vel_err_prev) / dt_s
-        self._vel_err_prev = e_v
-        acc = np.asarray(gn.vel_p) * e_v + self.integral + np.asarray(gn.vel_d) * d_e + aff
+        acc_meas = self.measured_acceleration(vel, dt_s)
+        acc = np.asarray(gn.vel_p) * e_v + self.integral - np.asarray(gn.vel_d) * acc_meas + aff
         # a = g e3 - (F/m) b3, so the body z axis b3 points along g e3 - a (tilt limited).
+        # (PX4 takes the direction of (-a_x, -a_y, g) and divides the thrust by its z part,
+        # which scales the horizontal acceleration by (g - a_z) / g; here it is exact.)
         f_dir = np.array([-acc[0], -acc[1], self.g - acc[2]])
         tilt_limited = False
         if f_dir[2] < 1e-3:
             f_dir[2] = 1e-3
-        tilt = math.atan2(math.hypot(f_dir[0], f_dir[1]), f_dir[2])
-        if tilt > gn.tilt_max_rad:
-            h = math.hypot(f_dir[0], f_dir[1])
+        h = math.hypot(f_dir[0], f_dir[1])
+        if h > f_dir[2] * math.tan(gn.tilt_max_rad):
             f_dir[0] *= f_dir[2] * math.tan(gn.tilt_max_rad) / h
             f_dir[1] *= f_dir[2] * math.tan(gn.tilt_max_rad) / h
             tilt_limited = True
-        body_z = f_dir / np.linalg.norm(f_dir)  # body z (down) in NED
-        thrust = self.hover_n * (self.g - acc[2]) / self.g / max(body_z[2], 1e-3)
+        k = self.hover_n / self.g
+        T = k * f_dir  # thrust vector [N], along body z (down) in NED, magnitude = thrust
         t_lo, t_hi = gn.thrust_min_norm * self.thrust_max_n, gn.thrust_max_norm * self.thrust_max_n
-        sat_up = thrust >= t_hi
-        sat_dn = thrust <= t_lo
-        thrust = _clamp(thrust, t_lo, t_hi)
-        # Integrate: vertical stops in the saturated direction (e_v z < 0 asks for more thrust).
+        # collective at least the minimum (PX4: min(collective, -THR_MIN) along body z)
+        nT = float(np.linalg.norm(T))
+        if nT < t_lo:
+            T = T * (t_lo / nT)
+        sat_dn = T[2] <= t_lo
+        sat_up = T[2] >= t_hi
+        # vertical anti-windup: e_v z > 0 asks for less thrust, < 0 for more
+        if (sat_dn and e_v[2] >= 0.0) or (sat_up and e_v[2] <= 0.0):
+            e_v = e_v.copy()
+            e_v[2] = 0.0
+        # vertical priority with a horizontal margin (MPC_THR_XY_MARG)
+        t_xy = math.hypot(T[0], T[1])
+        margin = min(t_xy, gn.thr_xy_margin_norm * self.thrust_max_n)
+        tz_max = math.sqrt(max(t_hi * t_hi - margin * margin, 0.0))
+        if T[2] > tz_max:
+            T[2] = tz_max
+            sat_up = True
+        txy_max = math.sqrt(max(t_hi * t_hi - T[2] * T[2], 0.0))
+        xy_limited = t_xy > txy_max
+        if xy_limited:
+            T[:2] *= txy_max / t_xy
+        # horizontal tracking anti-windup: the integrator unwinds what the limits took away
+        acc_xy_lim = -T[:2] / k
+        arw = 2.0 / gn.vel_p[0]
+        e_i = e_v.copy()
+        e_i[:2] = e_v[:2] - arw * (acc[:2] - acc_xy_lim)
         if dt_s > 0.0:
-            inc = np.asarray(gn.vel_i) * e_v * dt_s
-            if (sat_up and e_v[2] < 0.0) or (sat_dn and e_v[2] > 0.0):
-                inc[2] = 0.0
-            if tilt_limited:
-                inc[:2] = 0.0
-            self.integral = np.clip(self.integral + inc, -gn.int_lim_m_s2, gn.int_lim_m_s2)
+            self.integral = self.integral + np.asarray(gn.vel_i) * e_i * dt_s
+            self.integral[2] = _clamp(self.integral[2], -self.g, self.g)
+            self.integral[:2] = np.clip(self.integral[:2], -gn.int_lim_m_s2, gn.int_lim_m_s2)
+        thrust = float(np.linalg.norm(T))
+        body_z = T / thrust
         q_sp = attitude_from_body_z(body_z, yaw_sp_rad)
-        return PositionOutput(True, q_sp, float(thrust), acc, vel_sp, bool(sat_up or sat_dn), tilt_limited)
-
+        return PositionOutput(True, q_sp, thrust, acc, vel_sp, bool(sat_up or sat_dn or xy_limited),
+                              tilt_limited)
 
     def climb_rate_thrust(self, vel_down_m_s: float, vel_down_sp_m_s: float, q_wxyz, dt_s: float) -> float:
         """Vertical velocity loop alone (ArduCopter's climb-rate thrust in GUIDED): the

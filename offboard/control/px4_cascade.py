@@ -1,8 +1,12 @@
-"""PX4-style cascade, a baseline for issue 5, built from the pure pieces of
-``offboard.control.px4`` (structure and default gains from PX4-Autopilot, see that module):
+"""PX4-style cascade, a baseline of `offboard compare`, built from the pure pieces of
+``offboard.control.px4`` (structure and default gains from PX4-Autopilot v1.14, see that
+module; position and velocity: src/modules/mc_pos_control/PositionControl/PositionControl.cpp
+and MulticopterPositionControl.cpp; attitude: src/modules/mc_att_control/AttitudeControl/
+AttitudeControl.cpp; rates: src/lib/rate_control/rate_control.cpp):
 
-    position P -> velocity PID with anti-windup (mc_pos_control PositionControl)
-      -> thrust vector, tilt limit, q_sp (bodyzToAttitude)
+    position P -> velocity PID, D on the measured acceleration low-passed at MPC_VELD_LP,
+      vertical anti-windup, horizontal tracking anti-windup (mc_pos_control PositionControl)
+      -> thrust vector, tilt limit, vertical priority with MPC_THR_XY_MARG, q_sp (bodyzToAttitude)
     -> Brescianini attitude P with yaw weight (mc_att_control AttitudeControl) -> rate setpoint
     -> rate PID, D on the measured angular acceleration (mc_rate_control RateControl) -> torque
 
@@ -14,6 +18,16 @@ The rate gains are PX4's, scaled to the vehicle's inertia (``px4.RatePID``); the
 clamped to the vehicle's authority (``px4.torque_max_nm``). The angular acceleration for
 the D term is the finite difference of the measured rate through a first-order low-pass at
 ``DGYRO_CUTOFF_HZ`` (PX4's IMU_DGYRO_CUTOFF default, 30 Hz).
+
+Gains: ``baselines.px4.*`` of the config, by PX4 parameter name (PX4's defaults).
+
+Leaves out: PX4's trajectory generator and smoothing of setpoints (the reference goes in as
+position, velocity and acceleration setpoints directly), the hover-thrust estimator (the hover
+thrust is the nominal m g), the land detector, PX4's tilt direction from (-a_x, -a_y, g)
+(here from g - a_z, exact), the constrainXY priority of the position part of the velocity
+setpoint over its feed-forward (a plain norm limit here), the separate loop rates, the rate
+controller's notch and low-pass filters on the gyro, and the control allocator (the torque is
+clamped to the authority instead; the simulator's mixer does the rest).
 
 Output ``rates`` is the attitude P's rate setpoint. In the attitude-reference mode (flip
 scenario) the attitude P also gets the body-rate feed-forward of q_d, R_e^T w_d (PX4's
@@ -36,6 +50,20 @@ from offboard.types import ControlOutput, Limits, Reference, VehicleState
 DGYRO_CUTOFF_HZ = 30.0  # PX4 IMU_DGYRO_CUTOFF [Hz]
 
 
+def gains_of_config(cfg: Config) -> tuple[px4.PositionGains, px4.AttitudeGains, px4.RateGains]:
+    """The three loops' gains from ``baselines.px4`` (PX4 parameter names, PX4's defaults)."""
+    b = cfg.baselines.px4
+    pos = px4.PositionGains(pos_p=(b.mpc_xy_p, b.mpc_xy_p, b.mpc_z_p),
+                            vel_p=(b.mpc_xy_vel_p_acc, b.mpc_xy_vel_p_acc, b.mpc_z_vel_p_acc),
+                            vel_i=(b.mpc_xy_vel_i_acc, b.mpc_xy_vel_i_acc, b.mpc_z_vel_i_acc),
+                            vel_d=(b.mpc_xy_vel_d_acc, b.mpc_xy_vel_d_acc, b.mpc_z_vel_d_acc),
+                            tilt_max_rad=math.radians(b.mpc_tiltmax_air_deg),
+                            thr_xy_margin_norm=b.mpc_thr_xy_marg, veld_lp_hz=b.mpc_veld_lp_hz)
+    att = px4.AttitudeGains(p_rad_s=tuple(b.mc_att_p), yaw_weight=b.mc_yaw_weight)
+    rate = px4.RateGains(p=tuple(b.mc_rate_p), i=tuple(b.mc_rate_i), d=tuple(b.mc_rate_d))
+    return pos, att, rate
+
+
 class PX4Cascade:
     """Position P / velocity PID / attitude P / rate PID (module docstring)."""
 
@@ -49,10 +77,11 @@ class PX4Cascade:
         self.curve = ThrustCurve.for_vehicle(v, g)
         t_max = cfg.position.thrust_max_n or min(v.thrust_max_n, self.curve.thrust_max_n)
         self.mass_kg = v.mass_kg
-        self.position = px4.PositionVelocityPID(v.mass_kg * g, t_max, g, position_gains or px4.PositionGains())
-        self.attitude = px4.AttitudeP(attitude_gains or px4.AttitudeGains())
+        pg, ag, rg = gains_of_config(cfg)
+        self.position = px4.PositionVelocityPID(v.mass_kg * g, t_max, g, position_gains or pg)
+        self.attitude = px4.AttitudeP(attitude_gains or ag)
         self.torque_max = px4.torque_max_nm(allocation_matrix(v), v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s)
-        self.rate = px4.RatePID(v.inertia_kg_m2, tuple(self.torque_max), rate_gains or px4.RateGains())
+        self.rate = px4.RatePID(v.inertia_kg_m2, tuple(self.torque_max), rate_gains or rg)
         self.yaw_override = None if cfg.position.yaw_deg is None else math.radians(cfg.position.yaw_deg)
         self.reset()
 
