@@ -68,10 +68,12 @@ def test_non_finite_state_is_invalid_and_reset_restores(cls):
 # --- closed loop on the nominal plant ----------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cls,bound_m", [(EulerFTSMC, 0.01), (PX4Cascade, 0.01), (GeometricSE3, 0.03)])
+@pytest.mark.parametrize("cls,bound_m", [(EulerFTSMC, 0.01), (PX4Cascade, 0.02), (GeometricSE3, 0.03)])
 def test_tracks_paper_trajectory_nominal_plant(cls, bound_m):
     # Airborne at the reference's start, 5 m/s^2-class rotors of the paper vehicle, 250 Hz.
-    # Measured: euler 2 mm, px4 2 mm, geometric 15 mm (no integrator; Lee's gains scaled).
+    # Measured: euler 2 mm, px4 11 mm (PX4's velocity D acts on the measured acceleration, so
+    # while tracking it takes MPC_XY_VEL_D_ACC = 20 % off the acceleration feed-forward; 2 mm
+    # with D on the error), geometric 15 mm (no integrator; Lee's gains scaled).
     cfg = _cfg("sim.initial.pos_ned_m=[4, 4, -1]", "sim.initial.rpy_deg=[10, 0, 0]", "sim.settle_time_s=10")
     fig = run_closed_loop(cfg, cls(cfg), duration_s=20.0).figures
     assert not fig.nan and fig.ground_contacts == 0
