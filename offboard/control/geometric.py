@@ -287,7 +287,7 @@ class IntegralGains:
     def for_vehicle(cls, cfg: Config, g: GeometricGains) -> "IntegralGains":
         """Defaults scaled like the PD gains: ki = kx / 2 and c1 = wn_pos / 2, which puts the
         slowest closed-loop pole at 0.2 wn_pos (s^3 + 1.4 wn s^2 + 1.5 wn^2 s + 0.25 wn^3 for
-        Lee's zeta = 0.7), |ki e_i| <= 0.3 m g (a 30 % weight or force error); kI = kR / 5,
+        Lee's zeta = 0.7), |ki e_i| <= 0.5 m g (up to a 50 % weight or force error); kI = kR / 5,
         c2 = wn_att / 2, |kI e_I| <= kR 0.1 rad. ``baselines.geometric.*`` overrides each."""
         b = cfg.baselines.geometric
         m = cfg.vehicle.mass_kg
@@ -297,7 +297,7 @@ class IntegralGains:
         kI = (tuple(float(x) for x in b.kI_nm_rad) if b.kI_nm_rad is not None
               else tuple(0.2 * k for k in g.kR_nm_rad))
         return cls(ki, b.c1_1_s if b.c1_1_s is not None else 0.5 * wp,
-                   b.ki_sat_n if b.ki_sat_n is not None else 0.3 * m * cfg.gravity_m_s2,
+                   b.ki_sat_n if b.ki_sat_n is not None else 0.5 * m * cfg.gravity_m_s2,
                    kI, b.c2_1_s if b.c2_1_s is not None else 0.5 * wa,
                    b.kI_sat_nm if b.kI_sat_nm is not None else 0.1 * min(g.kR_nm_rad))
 
