@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
+from offboard.control import px4 as _px4  # PX4's default gains (pure constants)
+
 Vec3 = tuple[float, float, float]
 
 
@@ -232,6 +234,48 @@ class Acceptance:
     reach_threshold: float = _f(0.01, gt=0.0)  # |s| below this counts as reached
 
 
+# --- baselines' gains ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PX4BaselineGains:
+    """Gains of the PX4 cascade baseline (``offboard.control.px4_cascade``), one key per PX4
+    parameter (the key is the parameter's name in lower case; the defaults are PX4's, cited in
+    ``offboard.control.px4``). The rate gains are PX4's normalized units (scaled by the
+    vehicle's inertia in ``px4.RatePID``)."""
+
+    mpc_xy_p: float = _f(_px4.MPC_XY_P, ge=0.0)  # [1/s]
+    mpc_z_p: float = _f(_px4.MPC_Z_P, ge=0.0)
+    mpc_xy_vel_p_acc: float = _f(_px4.MPC_XY_VEL_P_ACC, ge=0.0)  # [1/s]
+    mpc_z_vel_p_acc: float = _f(_px4.MPC_Z_VEL_P_ACC, ge=0.0)
+    mpc_xy_vel_i_acc: float = _f(_px4.MPC_XY_VEL_I_ACC, ge=0.0)  # [1/s^2]
+    mpc_z_vel_i_acc: float = _f(_px4.MPC_Z_VEL_I_ACC, ge=0.0)
+    mpc_xy_vel_d_acc: float = _f(_px4.MPC_XY_VEL_D_ACC, ge=0.0)  # [-]
+    mpc_z_vel_d_acc: float = _f(_px4.MPC_Z_VEL_D_ACC, ge=0.0)
+    mc_roll_p: float = _f(_px4.MC_ROLL_P, ge=0.0)  # [1/s]
+    mc_pitch_p: float = _f(_px4.MC_PITCH_P, ge=0.0)
+    mc_yaw_p: float = _f(_px4.MC_YAW_P, ge=0.0)
+    mc_rollrate_p: float = _f(_px4.MC_ROLLRATE_P, ge=0.0)
+    mc_rollrate_i: float = _f(_px4.MC_ROLLRATE_I, ge=0.0)
+    mc_rollrate_d: float = _f(_px4.MC_ROLLRATE_D, ge=0.0)
+    mc_pitchrate_p: float = _f(_px4.MC_PITCHRATE_P, ge=0.0)
+    mc_pitchrate_i: float = _f(_px4.MC_PITCHRATE_I, ge=0.0)
+    mc_pitchrate_d: float = _f(_px4.MC_PITCHRATE_D, ge=0.0)
+    mc_yawrate_p: float = _f(_px4.MC_YAWRATE_P, ge=0.0)
+    mc_yawrate_i: float = _f(_px4.MC_YAWRATE_I, ge=0.0)
+    mc_yawrate_d: float = _f(_px4.MC_YAWRATE_D, ge=0.0)
+
+
+@dataclass(frozen=True)
+class GeometricBaselineGains:
+    """Factors on the geometric baseline's vehicle-scaled gains (``offboard.control.geometric``:
+    Lee et al.'s example scaled to the vehicle); 1 keeps that scaling."""
+
+    kx_scale: float = _f(1.0, gt=0.0)  # position gain k_x
+    kv_scale: float = _f(1.0, gt=0.0)  # velocity gain k_v
+    kR_scale: float = _f(1.0, gt=0.0)  # attitude gain k_R
+    kW_scale: float = _f(1.0, gt=0.0)  # angular-rate gain k_W
+
+
 @dataclass(frozen=True)
 class Config:
     gravity_m_s2: float = _f(9.8, gt=0.0)  # one value of g per preset
@@ -242,3 +286,5 @@ class Config:
     trajectory: TrajectoryConfig = TrajectoryConfig()
     sim: SimConfig = SimConfig()
     acceptance: Acceptance = Acceptance()
+    px4: PX4BaselineGains = PX4BaselineGains()  # the px4_cascade baseline only
+    geometric: GeometricBaselineGains = GeometricBaselineGains()  # the geometric baseline only

@@ -31,7 +31,9 @@ same factor as the roll wn (kx = m wn_p^2, kv = 2 0.7 m wn_p). On the X500 this 
 numbers; on the paper's 3 kg vehicle (17 rad/s^2 of roll authority, 0.2 in yaw) it gives
 wn = 5.8 rad/s (roll, pitch), 0.6 rad/s (yaw), 2.2 rad/s (position). With Lee's gains as
 printed (scaled by inertia only) that vehicle saturates its rotors 88 % of the time and
-diverges on the paper scenario (measured), which would be a strawman.
+diverges on the paper scenario (measured), which would be a strawman. The preset's
+``geometric.kx_scale``, ``kv_scale``, ``kR_scale``, ``kW_scale`` multiply these gains
+(1 by default; `offboard tune --controller geometric` searches them).
 """
 
 from __future__ import annotations
@@ -75,9 +77,10 @@ class GeometricGains:
         tmax = torque_max_nm(allocation_matrix(v), v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s)
         wn = [min(LEE_WN_ATT, math.sqrt(float(tmax[i]) / J[i] / ERR_REF_RAD)) for i in range(3)]
         wp = LEE_WN_POS * wn[0] / LEE_WN_ATT
-        return cls((m * wp * wp,) * 3, (2.0 * LEE_ZETA_POS * m * wp,) * 3,
-                   tuple(J[i] * wn[i] * wn[i] for i in range(3)),
-                   tuple(2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3)),
+        k = cfg.geometric  # the preset's factors on this scaling (1 by default)
+        return cls((k.kx_scale * m * wp * wp,) * 3, (k.kv_scale * 2.0 * LEE_ZETA_POS * m * wp,) * 3,
+                   tuple(k.kR_scale * J[i] * wn[i] * wn[i] for i in range(3)),
+                   tuple(k.kW_scale * 2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3)),
                    cfg.position.tilt_max_rad, cfg.position.thrust_min_n, thrust_max_n)
 
 

@@ -10,7 +10,8 @@ Same interface and outputs as ``offboard.control.cascade.Cascade``. All three lo
 controller's rate (PX4 runs position at 50 Hz, attitude at 250 Hz and rates at the gyro rate;
 here one rate keeps the comparison about the laws). The hover thrust is the nominal m g
 (PX4's MPC_THR_HOVER, assumed well estimated); the velocity integrator takes up any error.
-The rate gains are PX4's, scaled to the vehicle's inertia (``px4.RatePID``); the torque is
+The gains are the preset's ``px4`` section (PX4 parameter names, PX4's defaults:
+``gains_of_config``). The rate gains are scaled to the vehicle's inertia (``px4.RatePID``); the torque is
 clamped to the vehicle's authority (``px4.torque_max_nm``). The angular acceleration for
 the D term is the finite difference of the measured rate through a first-order low-pass at
 ``DGYRO_CUTOFF_HZ`` (PX4's IMU_DGYRO_CUTOFF default, 30 Hz).
@@ -23,6 +24,7 @@ one does too).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -34,6 +36,21 @@ from offboard.params import Config
 from offboard.types import ControlOutput, Limits, Reference, VehicleState
 
 DGYRO_CUTOFF_HZ = 30.0  # PX4 IMU_DGYRO_CUTOFF [Hz]
+
+
+def gains_of_config(cfg: Config) -> tuple[px4.PositionGains, px4.AttitudeGains, px4.RateGains]:
+    """The three gain sets from the preset's ``px4`` section (PX4 parameter names; the
+    defaults are PX4's, so a preset without the section flies PX4's gains)."""
+    k = cfg.px4
+    pos = dataclasses.replace(px4.PositionGains(), pos_p=(k.mpc_xy_p, k.mpc_xy_p, k.mpc_z_p),
+                              vel_p=(k.mpc_xy_vel_p_acc, k.mpc_xy_vel_p_acc, k.mpc_z_vel_p_acc),
+                              vel_i=(k.mpc_xy_vel_i_acc, k.mpc_xy_vel_i_acc, k.mpc_z_vel_i_acc),
+                              vel_d=(k.mpc_xy_vel_d_acc, k.mpc_xy_vel_d_acc, k.mpc_z_vel_d_acc))
+    att = dataclasses.replace(px4.AttitudeGains(), p_rad_s=(k.mc_roll_p, k.mc_pitch_p, k.mc_yaw_p))
+    rate = dataclasses.replace(px4.RateGains(), p=(k.mc_rollrate_p, k.mc_pitchrate_p, k.mc_yawrate_p),
+                               i=(k.mc_rollrate_i, k.mc_pitchrate_i, k.mc_yawrate_i),
+                               d=(k.mc_rollrate_d, k.mc_pitchrate_d, k.mc_yawrate_d))
+    return pos, att, rate
 
 
 class PX4Cascade:
@@ -49,10 +66,11 @@ class PX4Cascade:
         self.curve = ThrustCurve.for_vehicle(v, g)
         t_max = cfg.position.thrust_max_n or min(v.thrust_max_n, self.curve.thrust_max_n)
         self.mass_kg = v.mass_kg
-        self.position = px4.PositionVelocityPID(v.mass_kg * g, t_max, g, position_gains or px4.PositionGains())
-        self.attitude = px4.AttitudeP(attitude_gains or px4.AttitudeGains())
+        pg, ag, rg = gains_of_config(cfg)
+        self.position = px4.PositionVelocityPID(v.mass_kg * g, t_max, g, position_gains or pg)
+        self.attitude = px4.AttitudeP(attitude_gains or ag)
         self.torque_max = px4.torque_max_nm(allocation_matrix(v), v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s)
-        self.rate = px4.RatePID(v.inertia_kg_m2, tuple(self.torque_max), rate_gains or px4.RateGains())
+        self.rate = px4.RatePID(v.inertia_kg_m2, tuple(self.torque_max), rate_gains or rg)
         self.yaw_override = None if cfg.position.yaw_deg is None else math.radians(cfg.position.yaw_deg)
         self.reset()
 
