@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -162,8 +163,22 @@ def cmd_compare(args) -> int:
     if only and any(s not in names for s in only):
         raise UsageError(f"--only: unknown scenario {', '.join(s for s in only if s not in names)} "
                          f"(in {sset.path}: {', '.join(names)})")
+    presets = {}
+    for text in args.presets:
+        name, _, path = text.partition("=")
+        if name not in ctrls or not path:
+            raise UsageError(f"--preset {text}: expected CONTROLLER=PRESET.yaml with a controller of --controllers")
+        presets[name] = _resolve_config(path)
+        for sc in sset.scenarios:  # a bad preset is one line before anything runs
+            if only is None or sc.name in only:
+                try:
+                    load_config(presets[name], list(sc.overrides))
+                except ConfigError as exc:
+                    raise ConfigError(f"--preset {text}: scenario {sc.name}: {exc}") from None
     bar = None if args.no_progress else cmp.progress_bar()
     if args.monte_carlo is not None:
+        if presets:
+            raise UsageError("--preset: not with --monte-carlo")
         if args.monte_carlo < 1:
             raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
         scen = only[0] if only else "paper"
@@ -178,7 +193,7 @@ def cmd_compare(args) -> int:
         print(json.dumps({k: v for k, v in mc.items() if k != "rows"}) if args.json else cmp.monte_carlo_table(mc))
         return EXIT_OK
     t0 = time.perf_counter()
-    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only)
+    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only, presets)
     result["wall_s"] = time.perf_counter() - t0
     table = cmp.markdown_table(result)
     if args.out:
@@ -223,10 +238,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="N random draws of initial state and plant parameters around one scenario "
                         "(--only NAME, default paper; --duration default 30 s)")
     c.add_argument("--seed", type=int, default=0, help="Monte Carlo generator seed (default: %(default)s)")
+    c.add_argument("--preset", dest="presets", action="append", default=[], metavar="CONTROLLER=PRESET.yaml",
+                   help="fly CONTROLLER with this preset instead of the scenario file's base, e.g. its "
+                        "gains from `offboard tune` (repeatable)")
     c.add_argument("--jobs", type=int, default=None, help="worker processes (default: min(2, CPUs))")
     c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     c.set_defaults(func=cmd_compare)
 
+    from offboard.tune import add_subcommand as add_tune  # tune: a gain search on compare's scenarios
+
+    add_tune(sub)
     from offboard.cli_fly import add_subcommands  # fly, demo
 
     add_subcommands(sub)
@@ -250,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        # a second Ctrl-C while the interpreter shuts down would kill it (exit -2): ignored
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("offboard: interrupted", file=sys.stderr)
         return 130
 

@@ -280,12 +280,17 @@ def progress_bar(stream=None, width: int = 30, label: str = "compare") -> Callab
 # --- the comparison --------------------------------------------------------------------------
 
 def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duration_s: float | None = None,
-            jobs: int | None = None, progress: Callable | None = None, only: Iterable[str] | None = None) -> dict:
-    """Run every (scenario, controller); returns {"rows": [...], "summary": {...}}."""
+            jobs: int | None = None, progress: Callable | None = None, only: Iterable[str] | None = None,
+            presets: dict[str, str] | None = None) -> dict:
+    """Run every (scenario, controller); returns {"rows": [...], "summary": {...}}. ``presets``
+    gives a controller its own preset in place of the file's base (e.g. its gains from
+    `offboard tune`, a preset that extends the base); the scenarios' overrides apply over it."""
     controllers = list(controllers)
     only = set(only) if only else None
+    presets = presets or {}
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
-    tasks = [Task(sc.name, c, str(sset.base), sc.overrides, duration_s or sc.duration_s, sc.judge_after_s, th)
+    tasks = [Task(sc.name, c, str(presets.get(c, sset.base)), sc.overrides, duration_s or sc.duration_s,
+                  sc.judge_after_s, th)
              for sc in sset.scenarios if only is None or sc.name in only for c in controllers]
     # longest first, so that two workers finish together
     order = sorted(range(len(tasks)), key=lambda i: -tasks[i].duration_s * (2.5 if tasks[i].controller == "px4_cascade" else 1.0))
@@ -293,7 +298,8 @@ def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duratio
     rows: list = [None] * len(tasks)
     for i, r in zip(order, res):
         rows[i] = r
-    return {"rows": rows, "summary": summarize(rows), "scenarios_file": str(sset.path), "base": str(sset.base)}
+    return {"rows": rows, "summary": summarize(rows), "scenarios_file": str(sset.path), "base": str(sset.base),
+            "presets": {c: str(p) for c, p in presets.items()}}
 
 
 def summarize(rows: list[dict]) -> dict:
