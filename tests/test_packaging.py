@@ -28,6 +28,7 @@ def test_wheel_installs_and_runs_from_an_empty_folder(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for member in ("offboard/control/cascade.py", "offboard/presets/default.yaml",
                    "offboard/presets/vehicles/paper_3kg.yaml", "offboard/presets/scenarios.yaml",
+                   "offboard/presets/tune/px4_cascade.yaml",
                    "sim_bridge/ardupilot.py"):
         assert member in names, member
     venv = tmp_path / "v"
