@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
+
 Vec3 = tuple[float, float, float]
 
 
@@ -274,6 +275,12 @@ class GeometricBaselineGains:
     kI_nm_rad: Optional[Vec3] = _f(None, ge=0.0)  # attitude: -kI e_I, e_I = int(e_W + c2 e_R)
     c2_1_s: Optional[float] = _f(None, ge=0.0)  # [1/s]
     kI_sat_nm: Optional[float] = _f(None, gt=0.0)  # |kI e_I| bound per axis [N m]
+    # factors on k_x, k_v, k_R, k_W as given above or scaled (what `offboard tune` searches:
+    # a factor keeps the vehicle scaling, so one search space fits every vehicle)
+    kx_scale: float = _f(1.0, gt=0.0)
+    kv_scale: float = _f(1.0, gt=0.0)
+    kR_scale: float = _f(1.0, gt=0.0)
+    kW_scale: float = _f(1.0, gt=0.0)
 
 
 @dataclass(frozen=True)

@@ -84,12 +84,13 @@ class GeometricGains:
         wp = LEE_WN_POS * wn[0] / LEE_WN_ATT
         b = cfg.baselines.geometric
 
-        def pick(given, derived):
-            return tuple(float(x) for x in given) if given is not None else derived
+        def pick(given, derived, scale):
+            return tuple(scale * float(x) for x in (given if given is not None else derived))
 
-        return cls(pick(b.kx_n_m, (m * wp * wp,) * 3), pick(b.kv_n_s_m, (2.0 * LEE_ZETA_POS * m * wp,) * 3),
-                   pick(b.kR_nm_rad, tuple(J[i] * wn[i] * wn[i] for i in range(3))),
-                   pick(b.kW_nm_s_rad, tuple(2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3))),
+        return cls(pick(b.kx_n_m, (m * wp * wp,) * 3, b.kx_scale),
+                   pick(b.kv_n_s_m, (2.0 * LEE_ZETA_POS * m * wp,) * 3, b.kv_scale),
+                   pick(b.kR_nm_rad, tuple(J[i] * wn[i] * wn[i] for i in range(3)), b.kR_scale),
+                   pick(b.kW_nm_s_rad, tuple(2.0 * LEE_ZETA_ATT * J[i] * wn[i] for i in range(3)), b.kW_scale),
                    cfg.position.tilt_max_rad, cfg.position.thrust_min_n, thrust_max_n)
 
 
