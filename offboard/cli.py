@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -163,6 +164,15 @@ def cmd_compare(args) -> int:
         raise UsageError(f"--only: unknown scenario {', '.join(s for s in only if s not in names)} "
                          f"(in {sset.path}: {', '.join(names)})")
     bar = None if args.no_progress else cmp.progress_bar()
+    try:
+        return _compare_runs(args, cmp, sset, ctrls, only, names, bar)
+    except KeyboardInterrupt:
+        if bar is not None and bar.line_open:  # "interrupted" on a line of its own
+            sys.stderr.write("\n")
+        raise
+
+
+def _compare_runs(args, cmp, sset, ctrls, only, names, bar) -> int:
     if args.monte_carlo is not None:
         if args.monte_carlo < 1:
             raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
@@ -250,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        if argv is None:  # the program: what is left is its exit, which a further Ctrl-C must not turn
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # into a traceback (a caller's own handler stays)
         print("offboard: interrupted", file=sys.stderr)
         return 130
 

@@ -25,9 +25,12 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
@@ -242,7 +245,51 @@ def run_task(task: Task) -> dict:
     }
 
 
+def _ignore_sigint() -> None:
+    """Pool worker initializer: Ctrl-C reaches the whole foreground process group, and the
+    parent alone decides (it stops the workers); a worker raising KeyboardInterrupt would
+    print a traceback and go on with the next task."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextmanager
+def _sigint_ignored():
+    """SIGINT ignored inside (in the main thread only: elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+STOP_WORKERS_S = 1.0  # SIGTERM, then SIGKILL after this long
+
+
+def _stop_workers(procs: Iterable) -> None:
+    """Terminate the pool's worker processes, SIGKILL what is still there after
+    :data:`STOP_WORKERS_S`; bounded, whatever the workers are doing."""
+    procs = [p for p in procs if p.is_alive()]
+    for p in procs:
+        p.terminate()
+    deadline = time.monotonic() + STOP_WORKERS_S
+    for p in procs:
+        p.join(max(deadline - time.monotonic(), 0.0))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
+
+
 def _pool_map(fn: Callable, tasks: Sequence, jobs: int, progress: Callable[[int, int], None] | None = None) -> list:
+    """``[fn(t) for t in tasks]`` on ``jobs`` worker processes (in order).
+
+    Ctrl-C: the workers ignore SIGINT (they are started with it ignored, so not even the
+    moment between their start and the initializer can raise in them); the parent gets
+    KeyboardInterrupt, cancels what has not started, stops the workers at once (no waiting
+    for the runs in progress) with further SIGINTs ignored meanwhile, and raises it on."""
     results: list = [None] * len(tasks)
     if jobs <= 1 or len(tasks) <= 1:
         for i, tk in enumerate(tasks):
@@ -250,14 +297,21 @@ def _pool_map(fn: Callable, tasks: Sequence, jobs: int, progress: Callable[[int,
             if progress:
                 progress(i + 1, len(tasks))
         return results
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
-        futs = {ex.submit(fn, tk): i for i, tk in enumerate(tasks)}
-        from concurrent.futures import as_completed
-
+    ex = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    try:
+        with _sigint_ignored():  # inherited by the workers started here
+            futs = {ex.submit(fn, tk): i for i, tk in enumerate(tasks)}
         for n, f in enumerate(as_completed(futs), 1):
             results[futs[f]] = f.result()
             if progress:
                 progress(n, len(tasks))
+    except BaseException:
+        with _sigint_ignored():
+            procs = list((getattr(ex, "_processes", None) or {}).values())
+            ex.shutdown(wait=False, cancel_futures=True)
+            _stop_workers(procs)
+        raise
+    ex.shutdown(wait=True)
     return results
 
 
@@ -270,10 +324,12 @@ def progress_bar(stream=None, width: int = 30, label: str = "compare") -> Callab
         k = int(width * done / total)
         el = time.perf_counter() - t0
         out.write(f"\r{label} [{'#' * k}{'.' * (width - k)}] {done}/{total} {el:5.0f} s")
+        show.line_open = done != total
         if done == total:
             out.write("\n")
         out.flush()
 
+    show.line_open = False  # a bar drawn and not finished: the cursor is at its end
     return show
 
 
