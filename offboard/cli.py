@@ -253,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from offboard.procs import exit_with_parent
+
+    exit_with_parent()  # started by fleet or faults in a session of its own: not outliving it
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

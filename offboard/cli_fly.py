@@ -3,7 +3,9 @@
 
 Exit codes as the rest of the CLI: 0 done (demo: and the acceptance bounds met), 1 failed
 or failsafe, 2 a user mistake (bad URL, no vehicle, bad config), 130 interrupted (after the
-vehicle was switched to Hold/Land).
+vehicle was switched to Hold/Land). ``demo`` starts its bundled vehicle in a session of its
+own (``offboard.procs``), so a Ctrl-C reaches the controller only: it lands the vehicle,
+``demo`` waits until the vehicle is down (or holding), then stops it.
 """
 
 from __future__ import annotations
@@ -38,10 +40,12 @@ def _load(config: str, overrides: list[str]):
 
 class _Interrupt:
     """SIGINT sets a flag the loop reads once per cycle (the mission then commands
-    Hold/Land before exiting); a second SIGINT while that is going on is ignored."""
+    Hold/Land before exiting); a second SIGINT while that is going on changes nothing there
+    (it is counted: waiting for the bundled vehicle to land afterwards stops at it)."""
 
     def __init__(self) -> None:
         self.reason: Optional[str] = None
+        self.count = 0
         self._old = None
 
     def __enter__(self) -> "_Interrupt":
@@ -50,6 +54,7 @@ class _Interrupt:
 
     def _handle(self, signum, frame) -> None:
         self.reason = "interrupted (SIGINT)"
+        self.count += 1
 
     def __call__(self) -> Optional[str]:
         return self.reason
@@ -66,7 +71,16 @@ def _log(quiet: bool):
 
 
 def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
-                title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink") -> int:
+                title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink",
+                vehicle: Optional[tuple[subprocess.Popen, Path]] = None) -> int:
+    """Fly, then (``vehicle``: the bundled vehicle and its ``vehicle.jsonl``) wait until that
+    vehicle is down or holding, stop it, and write the summary; its end goes in as
+    ``vehicle_end``.
+
+    ``accepted`` is the acceptance bounds and an end in "landed" or "holding". A SIGINT
+    (exit 130, ``interrupted`` true) during the flight ends it in the failsafe
+    (``exit_reason`` "interrupted (SIGINT); vehicle in LAND"), never accepted, whatever the
+    vehicle did after it; one that comes after the flight ended leaves its "landed"."""
     from offboard import link as L
     from offboard.flight import FlightSetupError, accepted, fly, write_outputs
 
@@ -87,6 +101,13 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
             res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet), **tlog)
         except FlightSetupError as exc:
             raise _usage(str(exc)) from None
+        down = None
+        if vehicle is not None:  # the controller is done; the vehicle gets to land before it stops
+            from offboard.procs import wait_vehicle_down
+
+            down = wait_vehicle_down(vehicle[1], res.flavour, give_up=lambda: intr.count > 1)
+            stop_vehicle(vehicle[0])
+            _log(quiet)(f"vehicle: {down['end']}")
     fig = dict(res.figures)
     fig["wall_s"] = res.wall_s
     fig["real_time_factor"] = (fig["sim_s"] / res.wall_s) if res.wall_s > 0 and fig.get("sim_s") else None
@@ -97,7 +118,10 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     fig["output"] = fcfg.base.controller.output
     fig["exit_reason"] = res.reason
     fig["backend"] = backend
-    fig["accepted"] = accepted(res.figures, fcfg.base)
+    fig["interrupted"] = intr.reason is not None
+    fig["accepted"] = accepted(res.figures, fcfg.base, res.reason)
+    if down is not None:
+        fig["vehicle_end"] = down
     if extra:
         fig.update(extra)
     if out:
@@ -111,8 +135,9 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
         _print(fig)
     if res.exit_code != 0:
         print(f"offboard: failsafe: {res.reason}", file=sys.stderr)
-        return EXIT_INTERRUPTED if intr.reason else EXIT_FAILED
-    return EXIT_OK if fig["accepted"] else EXIT_FAILED
+    if intr.reason:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if fig["accepted"] and res.exit_code == 0 else EXIT_FAILED
 
 
 def _print(fig: dict) -> None:
@@ -130,6 +155,8 @@ def _print(fig: dict) -> None:
     print(f"  {'telemetry rates [Hz]':<32} {rates}")
     print(f"  {'modes':<32} " + " -> ".join(m["mode"] for m in fig["mode_changes"]))
     print(f"  {'result':<32} {fig['exit_reason']}")
+    if fig.get("vehicle_end"):
+        print(f"  {'vehicle end':<32} {fig['vehicle_end']['end']}")
 
 
 def zenoh_overrides(endpoint: Optional[str]) -> list[str]:
@@ -198,41 +225,39 @@ def vehicle_command(port: int, autopilot: str, config: str, log_dir: Optional[Pa
 
 
 def start_vehicle(cmd: list[str], timeout_s: float = READY_TIMEOUT_S) -> tuple[subprocess.Popen, dict]:
-    """Start it and wait for its ``READY {json}`` line; RuntimeError if it does not come."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    deadline = time.monotonic() + timeout_s
-    buf = ""
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            err = (proc.stderr.read() or "").strip().splitlines()
-            raise RuntimeError(f"bundled vehicle exited ({proc.returncode}): {err[-1] if err else 'no message'}")
-        r, _, _ = select.select([proc.stdout], [], [], 0.1)
-        if not r:
-            continue
-        line = proc.stdout.readline()
-        buf = line.strip()
-        if buf.startswith("READY"):
-            try:
-                info = json.loads(buf[len("READY"):].strip() or "{}")
-            except ValueError:
-                info = {}
-            return proc, info
-    stop_vehicle(proc)
-    raise RuntimeError(f"bundled vehicle not READY within {timeout_s:g} s")
+    """Start it in a session of its own (offboard.procs: a Ctrl-C reaches this process, which
+    lands it before stopping it) and wait for its ``READY {json}`` line; RuntimeError if it
+    does not come. Whatever interrupts the wait stops it."""
+    from offboard.procs import popen_own_group
+
+    proc = popen_own_group(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                err = (proc.stderr.read() or "").strip().splitlines()
+                raise RuntimeError(f"bundled vehicle exited ({proc.returncode}): {err[-1] if err else 'no message'}")
+            r, _, _ = select.select([proc.stdout], [], [], 0.1)
+            if not r:
+                continue
+            buf = proc.stdout.readline().strip()
+            if buf.startswith("READY"):
+                try:
+                    info = json.loads(buf[len("READY"):].strip() or "{}")
+                except ValueError:
+                    info = {}
+                return proc, info
+        raise RuntimeError(f"bundled vehicle not READY within {timeout_s:g} s")
+    except BaseException:
+        stop_vehicle(proc)
+        raise
 
 
 def stop_vehicle(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=3.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=3.0)
-    for f in (proc.stdout, proc.stderr):
-        if f is not None:
-            f.close()
+    """SIGTERM, SIGKILL after 3 s (it stops at once: it has no flight of its own to end)."""
+    from offboard.procs import stop
+
+    stop(proc)
 
 
 def realtime_priorities(choice: str, log, processes: int = 2) -> tuple[int, int]:
@@ -325,7 +350,8 @@ def cmd_demo(args) -> int:
     try:
         return _run_flight(fcfg, f"udpin://127.0.0.1:{port}", args.duration, str(out), args.json,
                            f"(demo, {args.autopilot}, {args.output})",
-                           extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend)
+                           extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend,
+                           vehicle=(proc, out / "vehicle.jsonl"))
     finally:
         stop_vehicle(proc)
 

@@ -13,6 +13,10 @@ Allowed end states: a safe end mode of :func:`offboard.modes.safe_end_modes` (th
 PX4: HOLD, LAND, RTL: the vehicle's own failsafe after an offboard loss is PX4's, AUTO.RTL),
 or landed and disarmed (never armed counts as disarmed).
 
+Vehicle and controller run in sessions of their own (``offboard.procs``): a Ctrl-C reaches
+this process only, which passes it on to the controller (it lands the vehicle through the
+relay, still running), waits until the vehicle is down, then stops everything.
+
 The link-loss scenarios (:data:`LINK_SCENARIOS`) also run against PX4's own firmware:
 ``offboard faults --px4-sitl`` (:mod:`offboard.faults_px4`); the vehicle then is a fresh PX4
 SITL per scenario and its end state comes from its HEARTBEATs and EXTENDED_SYS_STATE.
@@ -35,6 +39,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from offboard import modes
+from offboard.procs import popen_own_group, wait_vehicle_down
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -132,8 +137,7 @@ def _start_vehicle(procs: _Procs, url_port: int, log_dir: Path, extra: tuple = (
     for s in DEMO_VEHICLE_SETS:
         cmd += ["--set", s]
     cmd += list(extra)
-    p = procs.add(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-                                   env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+    p = procs.add(popen_own_group(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO))
     deadline = time.monotonic() + 20.0
     while time.monotonic() < deadline:
         if p.poll() is not None:
@@ -150,8 +154,7 @@ def _start_controller(procs: _Procs, port: int, out: Path, sets: tuple = (), dur
                       config: str = CONFIG) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "offboard", "fly", "--url", f"udpin://127.0.0.1:{port}", "--config", config,
            *SHORT, *sets, "--duration", str(duration), "--json", "--out", str(out)]
-    return procs.add(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-                                      env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+    return procs.add(popen_own_group(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO))
 
 
 class _StderrWatch:
@@ -249,6 +252,10 @@ class BundledVehicle:
     def stop(self) -> None:
         pass
 
+    def truth_log(self, work: Path) -> Optional[Path]:
+        """Its ``vehicle.jsonl`` (what :func:`offboard.procs.wait_vehicle_down` reads)."""
+        return work / "vehicle" / "vehicle.jsonl"
+
     def end(self, oc: "Outcome", work: Path, tap: _HeartbeatTap) -> None:
         rows = _jsonl(work / "vehicle" / "vehicle.jsonl")
         truth = [r for r in rows if r["type"] == "truth"]
@@ -279,6 +286,7 @@ def run(name: str, fault: str, *, inject: Callable[["_Ctx"], None], sets: tuple 
     oc.extra["work"] = str(work)
     oc.extra["vehicle"] = backend.label
     relay = None
+    cproc = None
     try:
         listen = backend.prepare(work, procs)
         relay = Relay(("127.0.0.1", listen), ("127.0.0.1", ctrl_port), imp or Impairment(), seed=1, mutate=mutate)
@@ -297,6 +305,9 @@ def run(name: str, fault: str, *, inject: Callable[["_Ctx"], None], sets: tuple 
             oc.fig = {}
         oc.exit_reason = oc.fig.get("exit_reason", "".join(ctx.watch.lines[-1:]).strip())
         time.sleep(settle_after_s)  # what the vehicle does once the controller is gone
+    except KeyboardInterrupt:
+        _land_on_interrupt(cproc, getattr(backend, "truth_log", lambda w: None)(work))
+        raise
     finally:
         if relay is not None:
             relay.stop()
@@ -308,6 +319,27 @@ def run(name: str, fault: str, *, inject: Callable[["_Ctx"], None], sets: tuple 
     oc.relay = relay.counters() if relay is not None else {}
     oc.wall_s = time.monotonic() - t_start
     return oc
+
+
+LAND_ON_INTERRUPT_S = 40.0  # how long the controller gets to land after a Ctrl-C
+
+
+def _land_on_interrupt(cproc: Optional[subprocess.Popen], truth_log: Optional[Path]) -> None:
+    """Ctrl-C during a scenario (it reaches this process only: the vehicle, the controller and
+    the relay go on): SIGINT to the controller, which lands the vehicle through the relay
+    (still running), then wait until the vehicle is down; a second Ctrl-C: stop at once."""
+    if cproc is None:
+        return
+    print("faults: interrupted: the controller lands the vehicle (Ctrl-C again: stop now)", file=sys.stderr, flush=True)
+    try:
+        if cproc.poll() is None:
+            cproc.send_signal(signal.SIGINT)
+            cproc.communicate(timeout=LAND_ON_INTERRUPT_S)  # keeps its pipes drained
+        if truth_log is not None:
+            end = wait_vehicle_down(truth_log, "px4")
+            print(f"faults: vehicle: {end['end']}", file=sys.stderr, flush=True)
+    except (KeyboardInterrupt, subprocess.TimeoutExpired):
+        pass  # what is left is stopped by the caller
 
 
 @dataclass

@@ -5,6 +5,10 @@ process, on a free TCP port), N bundled vehicles (sysids 1..N, their own UDP por
 truth on ``sim/<i>``) and N ``offboard fly`` controllers (namespaces ``fleet/v1..vN``), each
 on a copy of the trajectory offset by ``--spacing`` metres east, then prints one summary row
 per vehicle. Exit 0 only if every controller exited 0 (flight done, acceptance met).
+Every vehicle and controller runs in a session of its own (``offboard.procs``): Ctrl-C
+reaches this process only, which passes it on to each controller (they land their
+vehicles), waits until each vehicle is on the ground and disarmed (or holding), stops them
+and exits 130; a second Ctrl-C stops everything at once.
 
 ``watch [KEYEXPR]`` subscribes to ``KEYEXPR`` (default ``**``) and prints a table of the keys
 it saw: messages, rate over the last interval, latest value; liveliness tokens below. With
@@ -24,7 +28,8 @@ import time
 from pathlib import Path
 from typing import Optional
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+INTERRUPT_LAND_S = 40.0  # after a Ctrl-C: how long the controllers get to land and exit
 TRAJECTORIES = ("circle", "figure8", "hover")
 
 
@@ -65,7 +70,9 @@ def controller_command(i: int, udp_port: int, endpoint: str, config: str, east_m
 
 def cmd_fleet(args) -> int:
     from offboard.cli import _resolve_config
-    from offboard.cli_fly import free_udp_port, realtime_priorities, start_vehicle, stop_vehicle, vehicle_command
+    from offboard.cli_fly import (_Interrupt, free_udp_port, realtime_priorities, start_vehicle, stop_vehicle,
+                                  vehicle_command)
+    from offboard.procs import popen_own_group, wait_vehicle_down
 
     if not 1 <= args.vehicles <= 16:
         raise _usage(f"--vehicles {args.vehicles}: must be in 1..16")
@@ -91,88 +98,102 @@ def cmd_fleet(args) -> int:
     ctrls: list[tuple[int, subprocess.Popen, object]] = []
     client = None
     rows: list[dict] = []
-    try:
-        log(f"router on {endpoint}")
-        client = BusClient(connect=[endpoint])
-        status = client.subscribe("fleet/*/status", 256)
-        for i in range(1, args.vehicles + 1):
-            east = args.spacing * (i - 1)
-            port = free_udp_port()
-            vdir = out / f"v{i}"
-            vdir.mkdir(parents=True, exist_ok=True)
-            vcmd = vehicle_command(port, args.autopilot, config, vdir,
-                                   extra=("--sysid", str(i), "--zenoh", endpoint,
-                                          "--set", f"sim.initial.pos_ned_m=[0,{east:g},0]")
-                                   + (("--realtime", str(veh_prio)) if veh_prio else ()))
-            proc, info = start_vehicle(vcmd)
-            vehicles.append(proc)
-            log(f"vehicle {i}: sysid {i}, udp {port}, truth on sim/{i}")
-            ccmd = controller_command(i, port, endpoint, config, east, args.trajectory, args.duration, vdir,
-                                      args.overrides, args.autopilot, ctrl_prio)
-            err = open(vdir / "offboard.log", "w", encoding="utf-8")
-            ctrls.append((i, subprocess.Popen(ccmd, stdout=subprocess.PIPE, stderr=err, text=True,
-                                              env={**os.environ, "PYTHONUNBUFFERED": "1"}), err))
-        deadline = time.monotonic() + args.duration + 90.0
-        phases: dict[str, str] = {}
-        results: dict[int, tuple[int, str]] = {}
-        while len(results) < len(ctrls) and time.monotonic() < deadline:
+    intr = _Interrupt()
+    with intr:
+        try:
+            log(f"router on {endpoint}")
+            client = BusClient(connect=[endpoint])
+            status = client.subscribe("fleet/*/status", 256)
+            for i in range(1, args.vehicles + 1):
+                if intr.count:
+                    break
+                east = args.spacing * (i - 1)
+                port = free_udp_port()
+                vdir = out / f"v{i}"
+                vdir.mkdir(parents=True, exist_ok=True)
+                vcmd = vehicle_command(port, args.autopilot, config, vdir,
+                                       extra=("--sysid", str(i), "--zenoh", endpoint,
+                                              "--set", f"sim.initial.pos_ned_m=[0,{east:g},0]")
+                                       + (("--realtime", str(veh_prio)) if veh_prio else ()))
+                proc, info = start_vehicle(vcmd)
+                vehicles.append((i, proc))
+                log(f"vehicle {i}: sysid {i}, udp {port}, truth on sim/{i}")
+                ccmd = controller_command(i, port, endpoint, config, east, args.trajectory, args.duration, vdir,
+                                          args.overrides, args.autopilot, ctrl_prio)
+                err = open(vdir / "offboard.log", "w", encoding="utf-8")
+                ctrls.append((i, popen_own_group(ccmd, stdout=subprocess.PIPE, stderr=err, text=True), err))
+            deadline = time.monotonic() + args.duration + 90.0
+            phases: dict[str, str] = {}
+            results: dict[int, tuple[int, str]] = {}
+            forwarded = False
+            while len(results) < len(ctrls) and time.monotonic() < deadline and intr.count < 2:
+                if intr.count and not forwarded:  # each controller lands its vehicle (offboard fly's SIGINT)
+                    log("interrupted: the controllers land their vehicles (Ctrl-C again: stop now)")
+                    for i, p, _ in ctrls:
+                        if i not in results and p.poll() is None:
+                            p.send_signal(signal.SIGINT)
+                    forwarded = True
+                    deadline = min(deadline, time.monotonic() + INTERRUPT_LAND_S)
+                for i, p, _ in ctrls:
+                    if i not in results and p.poll() is not None:
+                        results[i] = (p.returncode, p.stdout.read())
+                while (s := status.try_recv()) is not None:
+                    try:
+                        st = loads(s)
+                    except ValueError:
+                        continue
+                    key = str(s.key_expr).rsplit("/", 1)[0]
+                    if phases.get(key) != st.get("phase"):
+                        phases[key] = st.get("phase")
+                        log(f"{key}: {st.get('phase')}")
+                time.sleep(0.05)
             for i, p, _ in ctrls:
-                if i not in results and p.poll() is not None:
-                    results[i] = (p.returncode, p.stdout.read())
-            while (s := status.try_recv()) is not None:
-                try:
-                    st = loads(s)
-                except ValueError:
-                    continue
-                key = str(s.key_expr).rsplit("/", 1)[0]
-                if phases.get(key) != st.get("phase"):
-                    phases[key] = st.get("phase")
-                    log(f"{key}: {st.get('phase')}")
-            time.sleep(0.05)
-        for i, p, _ in ctrls:
-            if i not in results:
-                results[i] = (None, "")
-        for i, _, _ in ctrls:
-            rc, text = results[i]
-            rows.append(_row(i, rc, text, out / f"v{i}" / "offboard.log"))
-    except (RuntimeError, OSError) as exc:
-        print(f"offboard: error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    finally:
-        for _, p, f in ctrls:
-            _stop(p)
-            f.close()
-        for proc in vehicles:
-            stop_vehicle(proc)
-        if client is not None:
-            client.close()
-        router.close()
+                if i not in results:
+                    results[i] = (None, "")
+            ends = {}
+            for i, proc in vehicles:  # down (or holding) before they stop; a second Ctrl-C: at once
+                ends[i] = wait_vehicle_down(out / f"v{i}" / "vehicle.jsonl", args.autopilot,
+                                            give_up=lambda: intr.count > 1)
+                stop_vehicle(proc)
+                log(f"vehicle {i}: {ends[i]['end']}")
+            for i, _, _ in ctrls:
+                rc, text = results[i]
+                rows.append(_row(i, rc, text, out / f"v{i}" / "offboard.log", ends.get(i)))
+        except (RuntimeError, OSError) as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        finally:
+            for _, p, f in ctrls:
+                _stop(p, 2.0 if intr.count > 1 else 15.0)
+                f.close()
+            for _, proc in vehicles:
+                stop_vehicle(proc)
+            if client is not None:
+                client.close()
+            router.close()
     ok = all(r["exit_code"] == 0 for r in rows) and len(rows) == args.vehicles
     summary = {"vehicles": rows, "router": endpoint, "duration_s": args.duration, "trajectory": args.trajectory,
-               "all_ok": ok}
+               "all_ok": ok, "interrupted": intr.reason is not None}
     (out / "fleet.json").write_text(json.dumps(summary, indent=2) + "\n")
     if args.json:
         print(json.dumps(summary))
     else:
         _print_table(rows)
+    if intr.reason:
+        return EXIT_INTERRUPTED
     return EXIT_OK if ok else EXIT_FAILED
 
 
-def _stop(p: subprocess.Popen) -> None:
-    """SIGINT first (the controller lands the vehicle), then terminate, then kill."""
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5.0)
-    if p.stdout is not None:
-        p.stdout.close()
+def _stop(p: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """SIGINT first (the controller lands the vehicle), SIGKILL after ``timeout_s``."""
+    from offboard.procs import stop
+
+    stop(p, signal.SIGINT, timeout_s)
 
 
-def _row(i: int, rc: Optional[int], text: str, log_path: Path) -> dict:
-    row = {"vehicle": i, "namespace": f"fleet/v{i}", "exit_code": rc}
+def _row(i: int, rc: Optional[int], text: str, log_path: Path, vehicle_end: Optional[dict] = None) -> dict:
+    row = {"vehicle": i, "namespace": f"fleet/v{i}", "exit_code": rc,
+           "vehicle_end": (vehicle_end or {}).get("end")}
     try:
         fig = json.loads(text.strip().splitlines()[-1]) if text.strip() else {}
     except ValueError:
@@ -203,7 +224,7 @@ def _print_table(rows: list[dict]) -> None:
         print(f"{r['vehicle']:<8} {r['namespace']:<11} {f(r['exit_code'], 'd'):>4} "
               f"{f(r['pos_rmse_settled_m'], '.4f'):>10} m {f(r['pos_err_max_settled_m'], '.3f'):>6} m "
               f"{f(r['cycles'], 'd'):>7} {f(r['missed_deadlines'], 'd'):>6} {f(r['jitter_p99_ms'], '.2f'):>7}  "
-              f"{r['exit_reason']}")
+              f"{r['exit_reason']}" + (f" (vehicle: {r['vehicle_end']})" if r.get("vehicle_end") else ""))
 
 
 # --- watch -----------------------------------------------------------------------------------

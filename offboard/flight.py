@@ -627,9 +627,16 @@ def _figures(cols: dict, cfg) -> dict:
     return {**f.as_dict(), "settle_time_s": settle, "att_settle_time_s": att_settle}
 
 
-def accepted(figures: dict, cfg) -> bool:
-    """The acceptance bounds; the ``position`` output (the autopilot's own position control)
-    is judged on position alone (the cascade's attitude error is not what it flies)."""
+SAFE_END_REASONS = ("landed", "holding")  # FlightResult.reason of a flight that ended as planned
+
+
+def accepted(figures: dict, cfg, reason: str) -> bool:
+    """The acceptance bounds, for a flight that ended as planned (``reason`` "landed" or
+    "holding"; a failsafe, a timeout or an interrupt is never accepted, however well it
+    tracked before). The ``position`` output (the autopilot's own position control) is
+    judged on position alone (the cascade's attitude error is not what it flies)."""
+    if reason not in SAFE_END_REASONS:
+        return False
     acc = cfg.acceptance
     pos_ok = bool(figures and not figures.get("nan") and figures.get("pos_rmse_settled_m") is not None
                   and figures["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max)

@@ -131,6 +131,9 @@ def _parse_faults(specs: list[str]):
 
 
 def main(argv: Optional[list[str]] = None) -> int:
+    from offboard.procs import exit_with_parent
+
+    exit_with_parent()  # started by demo, fleet or faults in a session of its own: not outliving it
     try:
         args = build_parser().parse_args(argv)
         if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:

@@ -162,10 +162,12 @@ def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
         outcomes = list(ex.map(one, F.MISSION_PHASES))
     for phase, oc in zip(F.MISSION_PHASES, outcomes):
         _allowed(oc)
-        if phase in ("LAND", "DISARM") and (not oc.fig or (oc.controller_rc == 0 and oc.exit_reason == "landed")):
+        if phase in ("LAND", "DISARM") and (not oc.fig or oc.exit_reason == "landed"):
             # the signal came as the flight ended (DISARM lasts one HEARTBEAT or less): past the
-            # loop, Ctrl-C just stops the program, or it came after the result was out
+            # loop, Ctrl-C just stops the program (130, the flight "landed" and says it was
+            # interrupted), or it came after the result was out (0)
             assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
+            assert not oc.fig or oc.fig["interrupted"] is (oc.controller_rc == 130), (phase, oc.controller_rc)
             continue
         assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)
         if phase in ("WAIT_ESTIMATE", "STREAM_WARMUP", "TAKEOFF", "FLY"):  # phases that last long enough to hit

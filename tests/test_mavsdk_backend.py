@@ -35,7 +35,7 @@ def _run(args, timeout):
         out, err = p.communicate(timeout=timeout)
     finally:
         if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)  # its own group: the demo's vehicle goes with it
+            os.killpg(p.pid, signal.SIGKILL)  # the demo's vehicle, in a session of its own, gets SIGTERM as its parent dies
             p.communicate()
     return p.returncode, out, err
 
