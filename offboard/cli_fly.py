@@ -82,7 +82,7 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     (``exit_reason`` "interrupted (SIGINT); vehicle in LAND"), never accepted, whatever the
     vehicle did after it; one that comes after the flight ended leaves its "landed"."""
     from offboard import link as L
-    from offboard.flight import FlightSetupError, accepted, fly, write_outputs
+    from offboard.flight import FlightSetupError, fly
 
     if backend == "mavsdk":
         if fcfg.link.key_file:
@@ -108,6 +108,16 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
             down = wait_vehicle_down(vehicle[1], res.flavour, give_up=lambda: intr.count > 1)
             stop_vehicle(vehicle[0])
             _log(quiet)(f"vehicle: {down['end']}")
+        # inside: a further Ctrl-C while the outputs are written is counted, not raised (they are
+        # bounded, and the summary is always written)
+        return _summarize(res, fcfg, intr, down, extra, out, title, as_json, backend)
+
+
+def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optional[dict], out: Optional[str],
+               title: str, as_json: bool, backend: str) -> int:
+    """The summary (figures, loop, modes, end) written and printed; the exit code."""
+    from offboard.flight import accepted, write_outputs
+
     fig = dict(res.figures)
     fig["wall_s"] = res.wall_s
     fig["real_time_factor"] = (fig["sim_s"] / res.wall_s) if res.wall_s > 0 and fig.get("sim_s") else None

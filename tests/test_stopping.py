@@ -143,6 +143,29 @@ def test_demo_ctrl_c_lands_the_bundled_vehicle_then_stops_it(tmp_path):
 
 @pytest.mark.network
 @pytest.mark.slow
+def test_demo_second_ctrl_c_stops_without_waiting_and_without_a_traceback(tmp_path):
+    out = tmp_path / "demo"
+    c = _Cmd(["demo", "--duration", "30", "--json", "--out", str(out)])
+    try:
+        assert c.read_until(lambda e: "phase FLY" in e, 90.0), c.stderr[-2000:]
+        time.sleep(1.0)
+        c.ctrl_c()
+        assert c.read_until(lambda e: "mode LAND" in e, 20.0), c.stderr[-2000:]  # the failsafe's switch confirmed
+        c.ctrl_c()
+        rc = c.finish(60.0)
+        assert rc == 130 and "Traceback" not in c.stderr, (rc, c.stderr[-3000:])
+        fig = json.loads(c.out)
+        assert fig["interrupted"] is True and fig["accepted"] is False
+        assert fig["vehicle_end"]["end"] in ("not waited (interrupted again)", "on the ground, disarmed"), fig
+        assert fig["vehicle_end"]["waited_s"] < 1.0 or fig["vehicle_end"]["end"] == "on the ground, disarmed"
+        assert [r for r in _events(out / "vehicle.jsonl") if r["type"] == "end"]  # stopped, not killed
+    finally:
+        c.kill()
+        assert _kill_leftovers(str(tmp_path)) == []
+
+
+@pytest.mark.network
+@pytest.mark.slow
 def test_fleet_ctrl_c_lands_every_vehicle_then_stops_them(tmp_path):
     out = tmp_path / "fleet"
     c = _Cmd(["fleet", "--vehicles", "2", "--duration", "30", "--json", "--out", str(out), "--realtime", "off"])
