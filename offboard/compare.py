@@ -283,6 +283,23 @@ def _stop_workers(procs: Iterable) -> None:
             p.join(1.0)
 
 
+def _settle_manager(ex: ProcessPoolExecutor) -> None:
+    """After the workers were stopped: the executor's manager thread sees them gone and
+    closes its wake-up pipe, and the interpreter's exit hook
+    (``concurrent.futures.process._python_exit``) writes to that pipe, racing with the close
+    ("Exception ignored ... Bad file descriptor" at exit). Give the thread
+    :data:`STOP_WORKERS_S` to finish; if it has not, take it out of the hook's list (it
+    still ends on its own: its workers are gone)."""
+    import concurrent.futures.process as cfp
+
+    manager = getattr(ex, "_executor_manager_thread", None)
+    if manager is None:
+        return
+    manager.join(STOP_WORKERS_S)
+    if manager.is_alive():
+        getattr(cfp, "_threads_wakeups", {}).pop(manager, None)
+
+
 def _pool_map(fn: Callable, tasks: Sequence, jobs: int, progress: Callable[[int, int], None] | None = None) -> list:
     """``[fn(t) for t in tasks]`` on ``jobs`` worker processes (in order).
 
@@ -310,6 +327,7 @@ def _pool_map(fn: Callable, tasks: Sequence, jobs: int, progress: Callable[[int,
             procs = list((getattr(ex, "_processes", None) or {}).values())
             ex.shutdown(wait=False, cancel_futures=True)
             _stop_workers(procs)
+            _settle_manager(ex)
         raise
     ex.shutdown(wait=True)
     return results

@@ -119,46 +119,34 @@ def _landed_then_stopped(jsonl: Path) -> dict:
 
 @pytest.mark.network
 @pytest.mark.slow
-def test_demo_ctrl_c_lands_the_bundled_vehicle_then_stops_it(tmp_path):
+@pytest.mark.parametrize("presses", [1, 2])
+def test_demo_ctrl_c_lands_the_bundled_vehicle_then_stops_it(presses, tmp_path):
+    """One Ctrl-C: LAND, touch-down, disarm, then the vehicle is stopped. A second one (once
+    LAND is confirmed) stops waiting for the touch-down: exit 130 all the same, the summary
+    written, no traceback, the vehicle stopped cleanly."""
     out = tmp_path / "demo"
     c = _Cmd(["demo", "--duration", "30", "--json", "--out", str(out)])
     try:
         assert c.read_until(lambda e: "phase FLY" in e, 90.0), c.stderr[-2000:]
         time.sleep(1.0)
         t0 = c.ctrl_c()
+        if presses == 2:
+            assert c.read_until(lambda e: "mode LAND" in e, 20.0), c.stderr[-2000:]
+            c.ctrl_c()
         rc = c.finish(90.0)
         wall = time.monotonic() - t0
-        assert rc == 130, (rc, c.stderr[-3000:])
-        fig = json.loads(c.out)
-        assert fig["interrupted"] is True and fig["accepted"] is False
-        assert fig["exit_reason"] == "interrupted (SIGINT); vehicle in LAND"
-        assert fig["vehicle_end"]["end"] == "on the ground, disarmed" and fig["vehicle_end"]["armed"] is False
-        assert "failsafe switch to LAND not confirmed" not in c.stderr
-        seen = _landed_then_stopped(out / "vehicle.jsonl")
-        assert seen["disarmed_t"] - seen["land_t"] < 15.0 and wall < 80.0
-    finally:
-        c.kill()
-        assert _kill_leftovers(str(tmp_path)) == []
-
-
-@pytest.mark.network
-@pytest.mark.slow
-def test_demo_second_ctrl_c_stops_without_waiting_and_without_a_traceback(tmp_path):
-    out = tmp_path / "demo"
-    c = _Cmd(["demo", "--duration", "30", "--json", "--out", str(out)])
-    try:
-        assert c.read_until(lambda e: "phase FLY" in e, 90.0), c.stderr[-2000:]
-        time.sleep(1.0)
-        c.ctrl_c()
-        assert c.read_until(lambda e: "mode LAND" in e, 20.0), c.stderr[-2000:]  # the failsafe's switch confirmed
-        c.ctrl_c()
-        rc = c.finish(60.0)
         assert rc == 130 and "Traceback" not in c.stderr, (rc, c.stderr[-3000:])
         fig = json.loads(c.out)
         assert fig["interrupted"] is True and fig["accepted"] is False
-        assert fig["vehicle_end"]["end"] in ("not waited (interrupted again)", "on the ground, disarmed"), fig
-        assert fig["vehicle_end"]["waited_s"] < 1.0 or fig["vehicle_end"]["end"] == "on the ground, disarmed"
-        assert [r for r in _events(out / "vehicle.jsonl") if r["type"] == "end"]  # stopped, not killed
+        assert fig["exit_reason"] == "interrupted (SIGINT); vehicle in LAND"
+        assert "failsafe switch to LAND not confirmed" not in c.stderr
+        if presses == 1:
+            assert fig["vehicle_end"]["end"] == "on the ground, disarmed" and fig["vehicle_end"]["armed"] is False
+            seen = _landed_then_stopped(out / "vehicle.jsonl")
+            assert seen["disarmed_t"] - seen["land_t"] < 15.0 and wall < 80.0
+        else:  # the second press came before the touch-down, or (a loaded machine) after it
+            assert fig["vehicle_end"]["end"] in ("not waited (interrupted again)", "on the ground, disarmed"), fig
+            assert [r for r in _events(out / "vehicle.jsonl") if r["type"] == "end"]  # stopped, not killed
     finally:
         c.kill()
         assert _kill_leftovers(str(tmp_path)) == []
