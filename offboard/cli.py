@@ -253,6 +253,15 @@ def cmd_compare(args) -> int:
                 except ConfigError as exc:
                     raise ConfigError(f"--preset {text}: scenario {sc.name}: {exc}") from None
     bar = None if args.no_progress else cmp.progress_bar()
+    try:
+        return _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out)
+    except KeyboardInterrupt:
+        if bar is not None and bar.line_open:  # "interrupted" on a line of its own
+            sys.stderr.write("\n")
+        raise
+
+
+def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out) -> int:
     if args.monte_carlo is not None:
         if presets:
             raise UsageError("--preset: not with --monte-carlo")
@@ -358,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from offboard.procs import exit_with_parent
+
+    exit_with_parent()  # started by fleet or faults in a session of its own: not outliving it
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
@@ -365,8 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"offboard: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        # a second Ctrl-C while the interpreter shuts down would kill it (exit -2): ignored
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if argv is None:  # the program: what is left is its exit, which a further Ctrl-C must not turn
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # into a traceback (a caller's own handler stays)
         print("offboard: interrupted", file=sys.stderr)
         return 130
 
