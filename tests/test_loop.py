@@ -365,9 +365,12 @@ def test_mission_whole_sequence_from_the_ground():
     assert arm[0][2][0] == 1.0 and arm[-1][2][0] == 0.0  # armed, then disarmed when landed
     fly = [a for a in acts if a.phase == Phase.FLY]
     assert fly[0].traj_t_s == pytest.approx(0.0) and fly[-1].traj_t_s == pytest.approx(3.0 - 0.01, abs=0.011)
-    # the take-off ends at the trajectory's start
+    # the take-off ends at the trajectory's start: its lead-in meets the start with the
+    # trajectory's own velocity (0.067 m/s of climb), so one cycle before it is a fraction of a mm short
     take = [a for a in acts if a.phase == Phase.TAKEOFF]
-    np.testing.assert_allclose(take[-1].reference.pos_ned_m, PaperTrajectory().sample(0.0).pos_ned_m, atol=1e-9)
+    start = PaperTrajectory().sample(0.0)
+    np.testing.assert_allclose(take[-1].reference.pos_ned_m, start.pos_ned_m, atol=1e-3)
+    np.testing.assert_allclose(take[-1].reference.vel_ned_m_s, start.vel_ned_m_s, atol=1e-3)
 
 
 def test_mission_already_armed_airborne_skips_arming_and_holds_at_the_end():
