@@ -240,6 +240,9 @@ def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = (
     overrides = list(overrides)
     data = apply_overrides(data, overrides)
     vehicle = data.get("vehicle")
+    if isinstance(vehicle, str):  # --set vehicle=FILE (or a bundled vehicle's name)
+        vpath = resolve_vehicle(path, vehicle)
+        vehicle = data["vehicle"] = {"__file__": str(vpath), **_read_yaml(vpath)}
     vfile = None
     if isinstance(vehicle, dict) and "__file__" in vehicle:
         vfile = vehicle.pop("__file__")
@@ -251,6 +254,15 @@ def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = (
         if overrides and any(msg.startswith(o.split("=", 1)[0]) for o in overrides):
             origin = f"{path} (with --set)"
         raise ConfigError(f"{origin}: {msg}") from None
+
+
+def resolve_vehicle(preset: Path, name: str) -> Path:
+    """A vehicle given as a file name (relative to the preset, or to the current folder) or as
+    the name of one in the preset's ``vehicles/`` folder (``half_authority_3kg``)."""
+    for cand in (Path(preset).parent / name, Path(name), Path(preset).parent / "vehicles" / f"{name}.yaml"):
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"vehicle: no file {name} (nor {Path(preset).parent / 'vehicles' / (name + '.yaml')})")
 
 
 def load_vehicle(path: str | Path) -> VehicleParams:
