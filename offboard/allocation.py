@@ -52,10 +52,23 @@ class Allocation:
         return self.rp_scaled or self.thrust_clamped or self.yaw_scaled
 
 
-class Mixer:
-    """Wrench -> rotor speeds with PX4's airmode-off priority: roll/pitch, thrust, yaw."""
+MIXERS = ("priority", "clip")
 
-    def __init__(self, v: VehicleParams):
+
+class Mixer:
+    """Wrench -> rotor speeds.
+
+    ``priority`` (PX4's airmode-off desaturation, PX4-Autopilot
+    src/modules/control_allocator/ControlAllocation/ControlAllocationSequentialDesaturation.cpp):
+    roll/pitch first (scaled down as a whole if their spread does not fit), then thrust
+    (shifted), then yaw (reduced). ``clip``: w^2 = A^-1 [F, tau] and every rotor clipped to
+    its own limits, no priority: what a plain mixer or an ESC does, so a saturated wrench
+    loses thrust, roll, pitch and yaw in whatever proportion the clipping gives."""
+
+    def __init__(self, v: VehicleParams, mode: str = "priority"):
+        if mode not in MIXERS:
+            raise ValueError(f"mixer: unknown {mode!r} (known: {', '.join(MIXERS)})")
+        self.mode = mode
         self.A = allocation_matrix(v)
         self.A_inv = np.linalg.inv(self.A)
         self.lo = v.rotor_speed_min_rad_s**2
@@ -70,6 +83,12 @@ class Mixer:
         w2 = base + rp + yaw
         if np.all(w2 >= lo) and np.all(w2 <= hi):
             return Allocation(w2, self.A @ w2, False, False, False)
+        if self.mode == "clip":
+            w2 = np.clip(w2, lo, hi)
+            achieved = self.A @ w2
+            rp_short = not np.allclose(achieved[1:3], np.asarray(torque_frd_nm[:2], dtype=float))
+            return Allocation(w2, achieved, bool(rp_short), not math.isclose(achieved[0], thrust_n),
+                              not math.isclose(achieved[3], float(torque_frd_nm[2])))
         rp_scaled = thrust_clamped = yaw_scaled = False
         span = float(rp.max() - rp.min())
         if span > hi - lo:

@@ -204,6 +204,9 @@ class SimConfig:
     initial: InitialState = InitialState()
     param_variation: ParamVariation = ParamVariation()
     motors: bool = False  # rotor speeds with lag and limits; False: F, tau applied directly
+    # wrench -> rotor speeds when motors is on (offboard.allocation.Mixer): "priority"
+    # (roll/pitch, then thrust, then yaw, as PX4 without airmode) or "clip" (per rotor)
+    mixer: Literal["priority", "clip"] = "priority"
     force_disturbance_ned_n: Vec3 = (0.0, 0.0, 0.0)
     torque_disturbance_frd_nm: Vec3 = (0.0, 0.0, 0.0)
     drag_linear_n_s_m: Vec3 = _f((0.0, 0.0, 0.0), ge=0.0)  # per axis, on air-relative velocity

@@ -195,7 +195,7 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     plant = make_plant(cfg)
     traj = make_trajectory(cfg.trajectory)
     sensor = Sensor(cfg.sim, np.random.default_rng(cfg.sim.seed))
-    mixer = Mixer(cfg.vehicle) if cfg.sim.motors else None
+    mixer = Mixer(cfg.vehicle, cfg.sim.mixer) if cfg.sim.motors else None
     dt_phys = 1.0 / cfg.sim.physics_rate_hz
     n_sub = max(1, int(round(cfg.sim.physics_rate_hz / cfg.controller.rate_hz)))
     dt_ctrl = n_sub * dt_phys

@@ -15,6 +15,7 @@ from typing import Optional
 
 import numpy as np
 
+from offboard.allocation import Mixer
 from offboard.params import Config
 from sim_bridge.autopilot import Actuation, ActuatorSetpoint, Autopilot, Event, Flavour, StateIn
 from sim_bridge.closed_loop import make_plant
@@ -55,6 +56,8 @@ class SimVehicle:
             raise ValueError("a firmware version is an ArduPilot-flavour option")
         else:
             self.ap = Autopilot(flavour, cfg.vehicle, cfg.gravity_m_s2, cfg.sim.motors, sysid, compid)
+        if self.ap.mixer is not None and cfg.sim.mixer != self.ap.mixer.mode:
+            self.ap.mixer = Mixer(cfg.vehicle, cfg.sim.mixer)
         self.dt = 1.0 / cfg.sim.physics_rate_hz
         self.div = max(1, int(round(cfg.sim.physics_rate_hz / control_rate_hz)))
         self.k = 0

@@ -293,3 +293,56 @@ def test_for_vehicle():
     v = vehicle("quad_x", thrust_model_factor=0.3, hover_throttle=0.45, mass_kg=2.0)
     c = ThrustCurve.for_vehicle(v, 9.8)
     assert c.to_newton(0.45) == pytest.approx(2.0 * 9.8, rel=1e-14) and c.factor == 0.3
+
+
+# --- mixer: the two modes against an independent computation ---------------------------------
+
+def clip_by_hand(frame: str, thrust_n: float, torque) -> np.ndarray:
+    """Per-rotor clipping written out: solve A w^2 = [F, tau] with the cross-product matrix,
+    then each w_i^2 into [LO, HI] on its own."""
+    w2 = np.linalg.solve(matrix_by_cross_product(frame), [thrust_n, *torque])
+    return np.array([min(max(x, LO), HI) for x in w2])
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_clip_mixer_clips_each_rotor_alone(frame):
+    # GIVEN the clip mixer and wrenches far outside what the rotors can make
+    mixer = Mixer(vehicle(frame), "clip")
+    A = matrix_by_cross_product(frame)
+    rng = np.random.default_rng(11)
+    saturated = 0
+    for _ in range(300):
+        F = rng.uniform(0.0, 90.0)
+        tau = rng.uniform(-40.0, 40.0, 3) * np.array([1.0, 1.0, 0.05])
+        # WHEN allocated
+        out = mixer.allocate(F, tau)
+        # THEN each rotor is the unconstrained solution clipped on its own, and the achieved
+        # wrench is what those rotor speeds make
+        expect = clip_by_hand(frame, F, tau)
+        np.testing.assert_allclose(out.rotor_speed_sq, expect, rtol=1e-9)
+        np.testing.assert_allclose(out.wrench, A @ expect, rtol=1e-9, atol=1e-9)
+        saturated += out.saturated
+    assert saturated > 100  # the draw did exercise the clipping
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_priority_and_clip_differ_exactly_as_designed(frame):
+    # GIVEN hover thrust and a roll torque larger than the rotors can add at hover
+    # (inside the rotors' roll/pitch spread HI - LO, beyond what they add at hover thrust)
+    hover_F = 29.4
+    tx = {"quad_x": 25.0, "quad_plus": 17.0}[frame]
+    pri = Mixer(vehicle(frame), "priority").allocate(hover_F, np.array([tx, 0.0, 0.0]))
+    clp = Mixer(vehicle(frame), "clip").allocate(hover_F, np.array([tx, 0.0, 0.0]))
+    # THEN priority keeps the full roll torque (thrust shifted up), clip loses part of it
+    # and keeps no roll/pitch priority: its roll is what the clipped rotors give
+    assert pri.wrench[1] == pytest.approx(tx, rel=1e-9)
+    assert pri.wrench[0] > hover_F
+    expect = matrix_by_cross_product(frame) @ clip_by_hand(frame, hover_F, (tx, 0.0, 0.0))
+    np.testing.assert_allclose(clp.wrench, expect, rtol=1e-9, atol=1e-9)
+    assert clp.wrench[1] < tx - 1.0
+    assert clp.rp_scaled and clp.saturated
+
+
+def test_mixer_mode_unknown_is_an_error():
+    with pytest.raises(ValueError, match="mixer: unknown 'airmode'"):
+        Mixer(vehicle("quad_x"), "airmode")
