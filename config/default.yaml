@@ -20,6 +20,7 @@ position:
   thrust_min_n: 1.0
   thrust_projection: true          # D13
   anti_windup: true                # D14: n_hat held while tilt/thrust/rotors saturate
+  leak_1_s: 0.1                    # D15: n_hat decays back to n_hat0 (docs/control.md)
 
 attitude:
   delta: smooth                    # D6
@@ -35,6 +36,7 @@ attitude:
   K_max: 10.0                      # D8
   dead_zone: 0.02                  # D8
   anti_windup: true                # D14: K_hat held while the rotors saturate
+  leak_1_s: 0.5                    # D15: K_hat decays back to K_hat0 (docs/control.md)
   rate_ff: filter                  # D12
 
 sim:

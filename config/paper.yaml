@@ -18,6 +18,7 @@ position:
   tilt_max_deg: 80.0               # chosen, wide
   thrust_min_n: 0.1
   thrust_projection: false         # D13 off: the paper commands |f|
+  leak_1_s: 0.0                    # D15 off
 
 attitude:
   gamma1: 10.0                     # Table 3
@@ -34,6 +35,7 @@ attitude:
   K_hat0: [0.1, 0.1, 0.1]          # chosen
   K_max: 1000.0                    # D8 clamp, wide
   dead_zone: 0.0                   # no dead zone in the paper
+  leak_1_s: 0.0                    # D15 off: the paper's gains only grow
   rate_ff: filter                  # D12
   filter_wn_rad_s: 40.0            # chosen
   filter_zeta: 1.0

@@ -63,6 +63,9 @@ class PositionGains:
     # D14 (ours): n_hat does not grow while the last step hit the tilt or thrust clamp or
     # asked the rotors for a wrench they cannot make (adaptation anti-windup)
     anti_windup: bool = False
+    # D15 (ours): leakage, n_hat_dot = eta e_v^2 - leak (n_hat - n_hat0) (sigma-modification):
+    # n_hat decays back to n_hat0 with time constant 1/leak when e_v is small. 0: off (the paper)
+    leak_1_s: float = _f(0.0, ge=0.0)
     bias_gamma: Vec3 = _f((0.5, 0.5, 0.5), ge=0.0)  # d_hat_dot = gamma_d e_v [1/s]
     bias_max_m_s2: float = _f(3.0, ge=0.0)  # |d_hat| <= this
     yaw_deg: Optional[float] = None  # D9: None = the trajectory's yaw
@@ -99,6 +102,10 @@ class AttitudeGains:
     # D14 (ours): K_hat does not grow while the last step asked the rotors (the vehicle's
     # allocation, offboard.allocation) for a wrench they cannot make
     anti_windup: bool = False
+    # D15 (ours): leakage, K_hat_dot = lambda ||s|| - leak (K_hat - K_hat0) (sigma-modification
+    # with sigma = leak / lambda): K_hat decays back to K_hat0 with time constant 1/leak when
+    # ||s|| is small, and stays bounded by K_hat0 + lambda sup||s|| / leak. 0: off (the paper)
+    leak_1_s: float = _f(0.0, ge=0.0)
     rate_ff: Literal["filter", "flat", "none"] = "filter"  # D12
     filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d
     filter_zeta: float = _f(1.0, gt=0.0)

@@ -11,6 +11,7 @@ Steps 7 to 9 and 11, with the corrections of design/CONTROL.md (inner loop). Pur
     tau = w x J w - J [w_e]x R_e^T w_d + J R_e^T w_d_dot + J w_e_dot*          [D4]
     K_hat_dot = lambda ||s||                          (eq. ad1; D8 clamp and dead zone;
                                                        D14 held while the rotors saturate)
+                - rho (K_hat - K_hat0)                [D15 leakage, sigma-modification]
 """
 
 from __future__ import annotations
@@ -154,10 +155,20 @@ class AFTSMC:
         self._g12 = (gains.gamma1, gains.gamma2, ys * gains.gamma1, ys * gains.gamma2)
         self._switch = gains.switch
         self._k_phi = 1.0 / gains.phi
+        self._leak_dt, self._leak = None, 1.0
         self.reset()
 
     def reset(self) -> None:
         self.K_hat = [float(k) for k in self.g.K_hat0]
+
+    def _leak_decay(self, dt_s: float):
+        """exp(-rho dt) of the leakage (D15), None when it is off; cached for the last dt."""
+        rho = self.g.leak_1_s
+        if rho <= 0.0 or dt_s <= 0.0:
+            return None
+        if dt_s != self._leak_dt:
+            self._leak_dt, self._leak = dt_s, math.exp(-rho * dt_s)
+        return self._leak
 
     def update(self, q_wxyz, rate_frd_rad_s, q_d_wxyz, w_d, w_d_dot, dt_s: float) -> AttitudeOutput:
         qw, qx, qy, qz = q_wxyz.tolist() if isinstance(q_wxyz, np.ndarray) else q_wxyz
@@ -287,6 +298,12 @@ class AFTSMC:
         # D14: not while the rotors are saturated (hold_adaptation, from the cascade)
         ns = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         K_clamped = False
+        leak = self._leak_decay(dt_s)
+        if leak is not None:  # D15: K_hat - K_hat0 decays, exactly over the step
+            K0 = g.K_hat0
+            K[0] = K0[0] + (K[0] - K0[0]) * leak
+            K[1] = K0[1] + (K[1] - K0[1]) * leak
+            K[2] = K0[2] + (K[2] - K0[2]) * leak
         if ns > g.dead_zone and not hold_adaptation:
             inc = dt_s * g.lambda_ * ns
             K_max = g.K_max

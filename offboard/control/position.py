@@ -8,6 +8,7 @@ Per axis, NED:
     U = -m^2 e_p - n_hat e_v + a_d     (Step 4; D5)     or, with law=backstepping,
     U = -(1 - m^2) e_p - (m + n_hat) e_v + a_d
     n_hat_dot = eta e_v^2              (eq. ad1p; D8 clamp and dead zone; D14 held while saturated)
+                - leak (n_hat - n_hat0)   (D15 leakage, sigma-modification)
 then f = m (g e3 - U), F = |f|, b3 = f / F (D1) and q_d from b3 and the yaw (D1, D9).
 """
 
@@ -85,6 +86,8 @@ class AdaptiveBackstepping:
         self._thrust_min = gains.thrust_min_n
         self._projection = gains.thrust_projection
         self._projection_min_frac = gains.thrust_projection_min_frac
+        self._leak_rate, self._leak_dt, self._leak = gains.leak_1_s, None, 1.0
+        self._n_hat0 = tuple(float(n) for n in gains.n_hat0)
         self.reset()
 
     def reset(self) -> None:
@@ -142,6 +145,14 @@ class AdaptiveBackstepping:
         e0_, e1_, e2_ = self.eta
         if hold_adaptation:
             dz = math.inf
+        if self._leak_rate > 0.0 and dt_s > 0.0:  # D15: n_hat - n_hat0 decays, exactly over the step
+            if dt_s != self._leak_dt:
+                self._leak_dt, self._leak = dt_s, math.exp(-self._leak_rate * dt_s)
+            lk, h0 = self._leak, self._n_hat0
+            n_hat[0] = h0[0] + (n0 - h0[0]) * lk
+            n_hat[1] = h0[1] + (n1 - h0[1]) * lk
+            n_hat[2] = h0[2] + (n2 - h0[2]) * lk
+            n0, n1, n2 = n_hat
         if dz <= 0.0 or abs(ev0) > dz:
             n = n0 + dt_s * e0_ * ev0 * ev0
             if n > n_max:
