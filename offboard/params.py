@@ -74,6 +74,9 @@ class PositionGains:
     thrust_max_n: Optional[float] = _f(None, gt=0.0)  # None: the vehicle's rotor limit
     thrust_projection: bool = False  # D13
     thrust_projection_min_frac: float = _f(0.05, ge=0.0, le=1.0)  # floor as a fraction of |f|
+    # D16 (ours): while the tilt clamp is active, D13 projects the clamped force F b3_d on the
+    # body axis instead of f (no full thrust sideways from a vehicle lying on its side)
+    thrust_projection_clamped: bool = False
 
     @property
     def tilt_max_rad(self) -> float:
@@ -106,9 +109,14 @@ class AttitudeGains:
     # with sigma = leak / lambda): K_hat decays back to K_hat0 with time constant 1/leak when
     # ||s|| is small, and stays bounded by K_hat0 + lambda sup||s|| / leak. 0: off (the paper)
     leak_1_s: float = _f(0.0, ge=0.0)
-    rate_ff: Literal["filter", "flat", "none"] = "filter"  # D12
-    filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d
+    # D12: w_d, w_d_dot of q_d; "limited" (D16, ours): the attitude loop tracks a reference
+    # q_r that follows q_d with its body rate and acceleration limited (offboard.control.reference)
+    rate_ff: Literal["filter", "flat", "none", "limited"] = "filter"
+    filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d (and D16's bandwidth)
     filter_zeta: float = _f(1.0, gt=0.0)
+    ref_rate_max_rad_s: Vec3 = _f((6.0, 6.0, 2.0), gt=0.0)  # D16: |w_r| per axis (roll, pitch, yaw)
+    ref_acc_max_rad_s2: Vec3 = _f((20.0, 20.0, 4.0), gt=0.0)  # D16: |w_r_dot| per axis
+    ref_tilt_priority_deg: float = _f(10.0, gt=0.0)  # D16: heading waits while the tilt error >> this
     torque_max_nm: Optional[Vec3] = _f(None, gt=0.0)  # None: no clamp beyond allocation
 
     @property

@@ -12,6 +12,7 @@ import numpy as np
 from offboard.allocation import ThrustCurve, allocation_matrix
 from offboard.control.attitude import AFTSMC
 from offboard.control.position import AdaptiveBackstepping, attitude_from_b3_yaw
+from offboard.control.reference import AttitudeReferenceLimiter
 from offboard.geometry import q_conj, q_mul
 from offboard.params import Config
 from offboard.types import ControlOutput, Limits, Reference, VehicleState
@@ -161,6 +162,9 @@ class Cascade:
                                              min(v.thrust_max_n, self.curve.thrust_max_n))
         self.attitude = AFTSMC(cfg.attitude, v.inertia_kg_m2)
         self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
+        a = cfg.attitude
+        self.ref_limiter = AttitudeReferenceLimiter(a.filter_wn_rad_s, a.ref_rate_max_rad_s, a.ref_acc_max_rad_s2,
+                                                    math.radians(a.ref_tilt_priority_deg))
         self._rate_ff = cfg.attitude.rate_ff
         self._curve_max, self._curve_k = self.curve.thrust_max_n, self.curve.factor
         # w^2 = A^-1 [F, tau] of the vehicle's rotors, rows as floats: is the wrench makeable?
@@ -173,6 +177,7 @@ class Cascade:
         self.position.reset()
         self.attitude.reset()
         self.rate_filter.reset()
+        self.ref_limiter.reset()
         self.last: ControlOutput | None = None
         self._rotors_sat = self._pos_sat = False  # of the previous step (D14)
 
@@ -189,6 +194,10 @@ class Cascade:
             f_new.q = None if f_old.q is None else list(f_old.q)
             f_new.q_dot = list(f_old.q_dot)
             f_new.u_prev = None if f_old.u_prev is None else list(f_old.u_prev)
+        r_old, r_new = old.ref_limiter, self.ref_limiter
+        if r_old.q is not None:  # the reference continues where it was (clipped to the new limits)
+            r_new.start(r_old.q, r_old.w)
+            r_new.qd_prev = r_old.qd_prev
         self.last = old.last
 
     def update(self, state: VehicleState, ref: Reference, dt_s: float, hold: bool = False) -> ControlOutput:
@@ -200,6 +209,7 @@ class Cascade:
             out = self._update(state, ref, dt_s)
             self.position.n_hat, self.position.d_hat, self.attitude.K_hat = kept
             self.rate_filter.reset()
+            self.ref_limiter.reset()
             self._rotors_sat = self._pos_sat = False
             return out
         return self._update(state, ref, dt_s)
@@ -225,6 +235,8 @@ class Cascade:
             yaw = ref.yaw_rad if self.cfg.position.yaw_deg is None else math.radians(self.cfg.position.yaw_deg)
             w_d, w_d_dot = flat_rates(position.mass_kg, f, ref, yaw)
             w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
+        elif mode == "limited":  # D16: the attitude loop tracks q_r, not q_d
+            q_d, w_d, w_d_dot = self.ref_limiter.step(q_d, dt_s, q, w)
         else:
             w_d, w_d_dot = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         att = self.attitude

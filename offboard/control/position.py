@@ -87,6 +87,7 @@ class AdaptiveBackstepping:
         self._projection = gains.thrust_projection
         self._projection_min_frac = gains.thrust_projection_min_frac
         self._leak_rate, self._leak_dt, self._leak = gains.leak_1_s, None, 1.0
+        self._project_clamped = gains.thrust_projection_clamped
         self._n_hat0 = tuple(float(n) for n in gains.n_hat0)
         self.reset()
 
@@ -203,7 +204,11 @@ class AdaptiveBackstepping:
         if self._projection:  # D13: only the part of f along the current body z
             w, x, y, z = q_wxyz
             bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
-            F = max(f0 * bz[0] + f1 * bz[1] + f2 * bz[2], self._projection_min_frac * F)
+            if tilt_clamped and self._project_clamped:  # D16: the force the clamp left (F b3), not f: no thrust sideways
+                # along a body axis the clamp would not allow (a vehicle on its side, recovering)
+                F = max(F * (b0 * bz[0] + b1 * bz[1] + b2 * bz[2]), self._projection_min_frac * F)
+            else:
+                F = max(f0 * bz[0] + f1 * bz[1] + f2 * bz[2], self._projection_min_frac * F)
         if F < self._thrust_min:
             F, thrust_clamped = self._thrust_min, True
         elif F > self.thrust_max_n:

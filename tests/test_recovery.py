@@ -1,0 +1,47 @@
+"""D16 in closed loop: on the half-authority vehicle (about 10.4 N m of roll/pitch torque at
+hover, config/vehicles/half_authority_3kg.yaml) a start 60 degrees rolled and 30 degrees
+pitched releases the tilt clamp of the position loop while the vehicle is still far off.
+With the limited reference the commanded roll/pitch torque stays within 1.5 times that
+authority and the vehicle recovers; with the filtered q_d of D12 it asks for hundreds of
+N m and tumbles."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard.config import load_config
+from sim_bridge.closed_loop import run_closed_loop
+
+HOVER_AUTHORITY_NM = 4 * (3.0 * 9.8 / 4) * 0.5 / math.sqrt(2.0)  # 10.4 N m
+START = ["vehicle=half_authority_3kg", "trajectory.type=hover", "trajectory.center_ned_m=[0, 0, -20]",
+         "sim.initial.pos_ned_m=[0, 0, -20]", "sim.initial.rpy_deg=[60, 30, 0]"]
+LIMITED = ["attitude.rate_ff=limited", "position.thrust_projection_clamped=true", "attitude.ref_rate_max_rad_s=[3, 3, 0.6]",
+           "attitude.ref_acc_max_rad_s2=[5.5, 5.5, 0.35]"]
+
+
+def _run(extra):
+    r = run_closed_loop(load_config("config/default.yaml", START + extra), duration_s=12.0)
+    a = r.record.array
+    t, q = a("t"), a("q")
+    ang = 2.0 * np.arccos(np.clip(np.abs(q[:, 0]), 0.0, 1.0))  # from level, heading 0 (the hover's q_d)
+    return t, ang, np.abs(a("torque")[:, :2]).max(), np.linalg.norm(a("e_pos"), axis=1)
+
+
+@pytest.mark.slow
+def test_limited_reference_keeps_the_torque_within_the_vehicle_authority():
+    t, ang, tq_max, e_pos = _run(LIMITED)
+    assert tq_max < 1.5 * HOVER_AUTHORITY_NM
+    # and it recovers: level within 0.01 rad by 8 s, never again above 2 degrees, on station
+    k = np.nonzero(ang < 0.01)[0][0]
+    assert t[k] < 8.0 and np.degrees(ang[k:].max()) < 2.0
+    assert e_pos[-1] < 0.05
+
+
+@pytest.mark.slow
+def test_filtered_q_d_asks_for_many_times_the_authority():
+    t, ang, tq_max, _ = _run(["attitude.rate_ff=filter"])
+    assert tq_max > 10.0 * HOVER_AUTHORITY_NM
+    assert np.degrees(ang[t > 6.0].max()) > 20.0  # and still far from level after 6 s
