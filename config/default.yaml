@@ -9,7 +9,7 @@ controller:
 
 position:
   law: backstepping                # D5: the exact backstepping law, stable for all gains
-  m: [0.8, 0.8, 1.0]               # faster than Table 3; still well inside the attitude loop
+  gains: auto                      # D17: m from the vehicle (docs/vehicles.md); 0.8, 0.8, 1.0 on paper_3kg
   n_hat0: [1.5, 1.5, 2.0]
   n_max: 20.0                      # D8
   dead_zone_m_s: 0.02              # D8
@@ -24,20 +24,16 @@ position:
 
 attitude:
   delta: smooth                    # D6
-  eps: 0.1                         # wider C1 blend: bounds the manifold's slope at e = 0, so the
-                                   #   `rates` output stays inside an autopilot's rate-loop bandwidth
+  gains: auto                      # D17: gamma1, gamma2, eps, mu1, K_max, yaw_gain_scale and the D16
+                                   #   limits from the vehicle (docs/vehicles.md); on paper_3kg:
+                                   #   gamma1 2, gamma2 6, eps 0.1, mu1 3, K_max 10, yaw scale 0.2
   switch: tanh                     # D7
   phi: 0.1
-  gamma1: 2.0                      # lower than Table 3: the manifold must be reachable
-  gamma2: 6.0                      #   with the rotors' torque (see README, "Tuning")
-  mu1: 3.0
-  yaw_gain_scale: 0.2              # yaw authority is ~20 times weaker than roll/pitch
   K_hat0: [0.5, 0.5, 0.5]
-  K_max: 10.0                      # D8
   dead_zone: 0.02                  # D8
   anti_windup: true                # D14: K_hat held while the rotors saturate
   leak_1_s: 0.5                    # D15: K_hat decays back to K_hat0 (docs/control.md)
-  rate_ff: filter                  # D12
+  rate_ff: filter                  # D12 (D16, `limited`, is opt-in: docs/control.md)
 
 sim:
   initial:                         # level on the ground at the origin, 5.7 m from the reference's

@@ -38,7 +38,11 @@ vehicle: vehicles/px4_sih_quad.yaml
 controller:
   rate_hz: 100
 
+position:
+  m: [0.8, 0.8, 1.0]               # kept as flown against PX4 SIH; the vehicle rule (gains: auto,
+                                   #   `offboard gains --config config/px4-sih.yaml`) would give 0.33
 attitude:
+  mu1: 3.0                         # kept as flown; the rule would give 1.2 for SIH's 50 ms motors
   gamma1: 1.2                      # manifold bandwidth 4.5 rad/s (attitude.manifold_bandwidth_rad_s)
   gamma2: 3.5
   filter_wn_rad_s: 15.0

@@ -68,6 +68,7 @@ def cmd_simulate(args) -> int:
     fig["wall_s"] = wall
     fig["real_time_factor"] = fig["sim_s"] / wall if wall > 0 else None
     fig["config"] = str(args.config)
+    fig["gains"] = gains_report(cfg)
     acc = cfg.acceptance
     fig["accepted"] = bool(not fig["nan"] and fig["pos_rmse_settled_m"] is not None
                            and fig["pos_rmse_settled_m"] <= acc.pos_rmse_settled_m_max
@@ -194,6 +195,39 @@ def cmd_compare(args) -> int:
     return EXIT_OK
 
 
+def gains_report(cfg) -> dict:
+    """The vehicle rule's inputs and numbers (offboard.control.vehicle_gains) beside the gains
+    the config really uses (a key set in a preset or with --set wins over the rule)."""
+    from offboard.control.attitude import manifold_bandwidth_rad_s
+    from offboard.control.vehicle_gains import AUTO_KEYS, vehicle_gains
+
+    c = cfg.controller
+    rule = vehicle_gains(cfg.vehicle, cfg.gravity_m_s2,
+                         c.rate_loop_bandwidth_rad_s if c.output in ("rates", "attitude") else None)
+    used = {sec: {k: (list(v) if isinstance(v, tuple) else v) for k in keys
+                  for v in [getattr(getattr(cfg, sec), "lambda_" if k == "lambda" else k)]}
+            for sec, keys in AUTO_KEYS.items()}
+    return {"vehicle": cfg.vehicle.name, "output": c.output, "rule": rule, "used": used,
+            "manifold_bandwidth_rad_s": round(manifold_bandwidth_rad_s(cfg.attitude), 3)}
+
+
+def cmd_gains(args) -> int:
+    rep = gains_report(load_config(_resolve_config(args.config), args.overrides))
+    if args.json:
+        print(json.dumps(rep))
+        return EXIT_OK
+    inp = rep["rule"]["inputs"]
+    print(f"  vehicle {rep['vehicle']}, output {rep['output']}")
+    for k, v in inp.items():
+        print(f"  {k:<32} {v}")
+    print(f"  {'key':<32} {'rule':<24} used")
+    for sec in ("attitude", "position"):
+        for k, v in rep["rule"][sec].items():
+            print(f"  {sec + '.' + k:<32} {str(v):<24} {rep['used'][sec][k]}")
+    print(f"  {'manifold bandwidth (used)':<32} {rep['manifold_bandwidth_rad_s']} rad/s")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="offboard", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
@@ -206,6 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="folder for simulate.csv, summary.json and PNG plots")
     s.add_argument("--check", action="store_true", help="exit 1 if the acceptance bounds are missed")
     s.set_defaults(func=cmd_simulate)
+
+    gn = sub.add_parser("gains", help="the gains the vehicle rule derives (attitude/position gains: auto) and those used")
+    _add_config_args(gn)
+    gn.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    gn.set_defaults(func=cmd_gains)
 
     pl = sub.add_parser("plot", help="figures from a CSV flight log")
     pl.add_argument("log")

@@ -23,7 +23,7 @@ from typing import Any, Literal, Union, get_args, get_origin
 
 import yaml
 
-from offboard.params import Config, VehicleParams
+from offboard.params import Config, ControllerConfig, VehicleParams
 
 
 class ConfigError(Exception):
@@ -187,7 +187,40 @@ def load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         return data
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: extends: must be a file name")
-    return _merge(load_tree(path.parent / parent, seen + (path,)), data)
+    base = load_tree(path.parent / parent, seen + (path,))
+    for sec, keys in _auto_keys().items():  # `gains: auto` here: the parents' gains give way
+        if isinstance(data.get(sec), dict) and data[sec].get("gains") == "auto" and isinstance(base.get(sec), dict):
+            base[sec] = {k: v for k, v in base[sec].items() if k not in keys}
+    return _merge(base, data)
+
+
+def _auto_keys() -> dict:
+    from offboard.control.vehicle_gains import AUTO_KEYS
+
+    return AUTO_KEYS
+
+
+def _fill_auto_gains(data: dict, where: str) -> None:
+    """``attitude.gains: auto`` / ``position.gains: auto``: the keys the preset does not set
+    come from the vehicle (offboard.control.vehicle_gains); the ``gains`` key is removed."""
+    auto = [sec for sec in ("attitude", "position") if isinstance(data.get(sec), dict) and "gains" in data[sec]]
+    if not auto:
+        return
+    for sec in auto:
+        if data[sec]["gains"] != "auto":
+            raise ConfigError(f"{where}: {sec}.gains: must be auto (or absent), got {_one_line(data[sec]['gains'])}")
+    from offboard.control.vehicle_gains import vehicle_gains
+
+    vdata = {k: v for k, v in (data.get("vehicle") or {}).items() if k != "__file__"}
+    vehicle = build(VehicleParams, vdata, "vehicle")
+    ctrl = data.get("controller") or {}
+    bw = ctrl.get("rate_loop_bandwidth_rad_s", ControllerConfig.rate_loop_bandwidth_rad_s)
+    rule = vehicle_gains(vehicle, float(data.get("gravity_m_s2", 9.8)),
+                         bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None)
+    for sec in auto:
+        del data[sec]["gains"]
+        for k, v in rule[sec].items():
+            data[sec].setdefault(k, v)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -243,6 +276,7 @@ def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = (
     if isinstance(vehicle, str):  # --set vehicle=FILE (or a bundled vehicle's name)
         vpath = resolve_vehicle(path, vehicle)
         vehicle = data["vehicle"] = {"__file__": str(vpath), **_read_yaml(vpath)}
+    _fill_auto_gains(data, str(path))
     vfile = None
     if isinstance(vehicle, dict) and "__file__" in vehicle:
         vfile = vehicle.pop("__file__")

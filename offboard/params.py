@@ -139,6 +139,9 @@ class ControllerConfig:
     # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.rt); 0: normal
     # scheduling. Asked for and not permitted -> a one-line error, not a silent fallback.
     realtime_priority: int = _f(0, ge=0, le=99)
+    # the autopilot's rate-loop bandwidth: with output rates/attitude, `gains: auto` keeps the
+    # manifold bandwidth below 0.65 of it (PX4's default-tuned rate loop: about 12 rad/s)
+    rate_loop_bandwidth_rad_s: float = _f(12.0, gt=0.0)
 
 
 # --- trajectory ----------------------------------------------------------------------------
