@@ -97,3 +97,20 @@ scenarios:
 
   - name: rate_250hz
     set: ["controller.rate_hz=250"]
+
+  - name: start_60_30                    # hovering 20 m up, starting 60 deg rolled and 30 deg pitched
+    duration_s: 15
+    set: ["trajectory.type=hover", "trajectory.center_ned_m=[0, 0, -20]",
+          "sim.initial.pos_ned_m=[0, 0, -20]", "sim.initial.rpy_deg=[60, 30, 0]",
+          "sim.settle_time_s=10", "sim.att_settle_time_s=5"]
+
+  - name: offset_1m                      # hovering, 1 m north of the hover point, level
+    duration_s: 20
+    set: ["trajectory.type=hover", "trajectory.center_ned_m=[0, 0, -5]", "sim.initial.pos_ned_m=[1, 0, -5]",
+          "sim.initial.rpy_deg=[0, 0, 0]", "sim.settle_time_s=5"]
+
+  - name: figure8_2ms                    # A = 2 m, 8.9 s per eight: 2.0 m/s peak
+    duration_s: 30
+    set: ["trajectory.type=figure8", "trajectory.center_ned_m=[0, 0, -5]", "trajectory.radius_m=2.0",
+          "trajectory.period_s=8.9", "trajectory.ramp_s=3.0", "sim.initial.pos_ned_m=[0, 0, -5]",
+          "sim.initial.rpy_deg=[0, 0, 0]", "sim.settle_time_s=10"]

@@ -163,6 +163,16 @@ def cmd_compare(args) -> int:
     if only and any(s not in names for s in only):
         raise UsageError(f"--only: unknown scenario {', '.join(s for s in only if s not in names)} "
                          f"(in {sset.path}: {', '.join(names)})")
+    vehicles = None
+    if args.vehicles:
+        zoo = cmp.zoo_vehicles(sset)
+        vehicles = zoo if args.vehicles == "all" else [v.strip() for v in args.vehicles.split(",") if v.strip()]
+        bad = [v for v in vehicles if v not in zoo]
+        if bad or not vehicles:
+            raise UsageError(f"--vehicles: unknown {', '.join(bad) or '(empty)'} (in {sset.base.parent / 'vehicles'}: "
+                             f"{', '.join(zoo)}, or all)")
+    for o in args.overrides:  # checked once here, so that a bad key is one line, not a worker's traceback
+        load_config(sset.base, [o])
     bar = None if args.no_progress else cmp.progress_bar()
     if args.monte_carlo is not None:
         if args.monte_carlo < 1:
@@ -179,9 +189,9 @@ def cmd_compare(args) -> int:
         print(json.dumps({k: v for k, v in mc.items() if k != "rows"}) if args.json else cmp.monte_carlo_table(mc))
         return EXIT_OK
     t0 = time.perf_counter()
-    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only)
+    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only, vehicles, tuple(args.overrides))
     result["wall_s"] = time.perf_counter() - t0
-    table = cmp.markdown_table(result)
+    table = cmp.vehicle_table(result) if vehicles else cmp.markdown_table(result)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -255,6 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--controllers", default="abc_aftsmc,euler_ftsmc,px4_cascade,geometric",
                    help="comma-separated (default: %(default)s)")
     c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
+    c.add_argument("--vehicles", default=None, metavar="NAMES",
+                   help="every scenario on each of these vehicles of config/vehicles (comma-separated, or all)")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one key in every scenario, after its own, e.g. --set sim.mixer=clip (repeatable)")
     c.add_argument("--duration", type=float, default=None, help="seconds, for every scenario (default: the file's)")
     c.add_argument("--json", action="store_true", help="one JSON object on stdout")
     c.add_argument("--out", default=None, help="folder for compare.md, compare.json and compare_<scenario>.png")

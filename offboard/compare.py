@@ -222,6 +222,11 @@ def run_task(task: Task) -> dict:
     def fin(x):
         return None if x is None or not math.isfinite(x) else float(x)
 
+    # recovery figures, from the attitude alone (no q_d: every controller's own, and D16's
+    # reference, differ): the body z axis' angle from the vertical, first below 0.01 rad and
+    # the largest after that; meaningful where the reference hovers (level at rest)
+    tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
+    level = np.nonzero(tilt < 0.01)[0]
     stride = max(1, len(t) // task.trace_points)
     return {
         "scenario": task.scenario,
@@ -233,6 +238,8 @@ def run_task(task: Task) -> dict:
         "drift_max_m": fin(float(np.nanmax(e_pos))) if att_mode and len(e_pos) else None,
         "att_err_max_deg": fin(float(np.nanmax(att[att_settled]))) if att_settled.any() and np.isfinite(att[att_settled]).any() else None,
         "reach_time_s": _stay_within(t, att if att_mode else e_pos, reach_a if att_mode else reach_p),
+        "level_s": float(t[level[0]]) if len(level) else None,
+        "tilt_max_after_level_deg": fin(float(np.degrees(np.nanmax(tilt[level[0]:])))) if len(level) else None,
         "torque_tv": fin(fig.torque_tv),
         "saturated_fraction": fin(fig.saturated_fraction),
         "failure": failure,
@@ -279,14 +286,24 @@ def progress_bar(stream=None, width: int = 30, label: str = "compare") -> Callab
 
 # --- the comparison --------------------------------------------------------------------------
 
+def zoo_vehicles(sset: ScenarioSet) -> list[str]:
+    """The vehicle files beside the scenario file's base preset (``vehicles/*.yaml``), by name."""
+    return sorted(p.stem for p in (sset.base.parent / "vehicles").glob("*.yaml"))
+
+
 def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duration_s: float | None = None,
-            jobs: int | None = None, progress: Callable | None = None, only: Iterable[str] | None = None) -> dict:
-    """Run every (scenario, controller); returns {"rows": [...], "summary": {...}}."""
+            jobs: int | None = None, progress: Callable | None = None, only: Iterable[str] | None = None,
+            vehicles: Iterable[str] | None = None, extra: Sequence[str] = ()) -> dict:
+    """Run every (scenario, controller); returns {"rows": [...], "summary": {...}}. With
+    ``vehicles``, every scenario on each of them (``--set vehicle=NAME`` after the scenario's
+    own overrides; rows named ``scenario [vehicle]``); ``extra`` overrides go last."""
     controllers = list(controllers)
     only = set(only) if only else None
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
-    tasks = [Task(sc.name, c, str(sset.base), sc.overrides, duration_s or sc.duration_s, sc.judge_after_s, th)
-             for sc in sset.scenarios if only is None or sc.name in only for c in controllers]
+    fleet = [(None, ())] if not vehicles else [(v, (f"vehicle={v}",)) for v in vehicles]
+    tasks = [Task(sc.name if v is None else f"{sc.name} [{v}]", c, str(sset.base),
+                  (*sc.overrides, *vo, *extra), duration_s or sc.duration_s, sc.judge_after_s, th)
+             for v, vo in fleet for sc in sset.scenarios if only is None or sc.name in only for c in controllers]
     # longest first, so that two workers finish together
     order = sorted(range(len(tasks)), key=lambda i: -tasks[i].duration_s * (2.5 if tasks[i].controller == "px4_cascade" else 1.0))
     res = _pool_map(run_task, [tasks[i] for i in order], jobs or min(2, os.cpu_count() or 1), progress)
@@ -332,6 +349,20 @@ def markdown_table(result: dict) -> str:
         ours = _f(e["ours"]) + (f" ({e['ours_failure']})" if e["ours_failure"] else "")
         best = f"{_f(e['best'])} ({e['best_baseline']})" if e["best_baseline"] else "- (all failed)"
         lines.append(f"| {sc} | {e['metric']} | {ours} | {best} | {_f(e.get('ratio'), '{:.2f}')} |")
+    return "\n".join(lines)
+
+
+def vehicle_table(result: dict) -> str:
+    """The `--vehicles` table: one row per (scenario [vehicle], controller), with the recovery
+    figures (level_s: body z within 0.01 rad of the vertical first; the largest tilt after)."""
+    lines = ["| scenario [vehicle] | controller | pos RMSE settled [m] | max err settled [m] | level at [s] | "
+             "tilt after [deg] | saturated | failure |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in result["rows"]:
+        lines.append(f"| {r['scenario']} | {r['controller']} | {_f(r['pos_rmse_settled_m'])} | "
+                     f"{_f(r['pos_err_max_settled_m'])} | {_f(r.get('level_s'))} | "
+                     f"{_f(r.get('tilt_max_after_level_deg'))} | {_f(r['saturated_fraction'], '{:.1%}')} | "
+                     f"{r['failure'] or 'ok'} |")
     return "\n".join(lines)
 
 
