@@ -51,7 +51,7 @@ def test_rule_on_paper_3kg_gives_the_previous_default_gains():
     cfg = load_config("config/default.yaml")
     a = cfg.attitude
     assert (a.gamma1, a.gamma2, a.eps, a.mu1, a.K_max) == (2.0, 6.0, 0.1, 3.0, 10.0)
-    assert a.yaw_gain_scale == pytest.approx(0.2, abs=0.005)
+    assert a.yaw_gain_scale == 0.2
     assert cfg.position.m == (0.8, 0.8, 1.0)
 
 

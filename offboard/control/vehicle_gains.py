@@ -19,7 +19,7 @@ it to the vehicle:
                and inside the autopilot's rate loop when it closes the rates
     gamma1, gamma2, mu1 = (2, 6, 3) * w_s / 7.7,  eps = 0.1
     K_max    = min(10, 0.75 alpha_xy)          the switching gain cannot ask beyond the rotors
-    yaw_gain_scale = clip(1.9 sqrt(alpha_z / alpha_xy), 0.05, 1)   (0.2 on paper_3kg, the old default)
+    yaw_gain_scale = clip(1.88 sqrt(alpha_z / alpha_xy), 0.05, 1)   (0.2 on paper_3kg, the old default)
     ref_acc_max  = 0.6 alpha_xy, 0.6 alpha_xy, 0.6 alpha_z      (D16)
     ref_rate_max = min(6, sqrt(ref_acc pi / 2)) per axis      (a quarter turn, accelerating
                                                                 then braking at ref_acc)
@@ -88,7 +88,7 @@ def vehicle_gains(v: VehicleParams, gravity_m_s2: float, rate_loop_bandwidth_rad
                    "binding": min(limits, key=limits.get)},
         "attitude": {"gamma1": r3(2.0 * k), "gamma2": r3(6.0 * k), "eps": 0.1, "mu1": r3(3.0 * k),
                      "K_max": r3(min(10.0, 0.75 * a_xy)),
-                     "yaw_gain_scale": r3(min(max(1.9 * math.sqrt(alpha[2] / a_xy), 0.05), 1.0)),
+                     "yaw_gain_scale": r3(min(max(1.88 * math.sqrt(alpha[2] / a_xy), 0.05), 1.0)),
                      "ref_acc_max_rad_s2": [r3(a) for a in acc], "ref_rate_max_rad_s": [r3(r) for r in rate]},
         "position": {"m": [r3(m_xy), r3(m_xy), r3(1.25 * m_xy)]},
     }
