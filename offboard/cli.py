@@ -96,6 +96,7 @@ def cmd_simulate(args) -> int:
     fig["wall_s"] = wall
     fig["real_time_factor"] = fig["sim_s"] / wall if wall > 0 else None
     fig["config"] = str(args.config)
+    fig["gains"] = gains_report(cfg)
     fig["settle_time_s"], fig["att_settle_time_s"] = settle_times(cfg, duration)
     reasons = check_reasons(fig, cfg.acceptance)
     fig["accepted"] = not reasons
@@ -252,16 +253,26 @@ def cmd_compare(args) -> int:
                     load_config(presets[name], list(sc.overrides))
                 except ConfigError as exc:
                     raise ConfigError(f"--preset {text}: scenario {sc.name}: {exc}") from None
+    vehicles = None
+    if args.vehicles:
+        zoo = cmp.zoo_vehicles(sset)
+        vehicles = zoo if args.vehicles == "all" else [v.strip() for v in args.vehicles.split(",") if v.strip()]
+        bad = [v for v in vehicles if v not in zoo]
+        if bad or not vehicles:
+            raise UsageError(f"--vehicles: unknown {', '.join(bad) or '(empty)'} (in {sset.base.parent / 'vehicles'}: "
+                             f"{', '.join(zoo)}, or all)")
+    for o in args.overrides:  # checked once here, so that a bad key is one line, not a worker's traceback
+        load_config(sset.base, [o])
     bar = None if args.no_progress else cmp.progress_bar()
     try:
-        return _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out)
+        return _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicles)
     except KeyboardInterrupt:
         if bar is not None and bar.line_open:  # "interrupted" on a line of its own
             sys.stderr.write("\n")
         raise
 
 
-def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out) -> int:
+def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicles) -> int:
     if args.monte_carlo is not None:
         if presets:
             raise UsageError("--preset: not with --monte-carlo")
@@ -281,9 +292,9 @@ def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out) -> int
             wrote(out)
         return EXIT_OK
     t0 = time.perf_counter()
-    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only, presets)
+    result = cmp.compare(sset, ctrls, args.duration, args.jobs, bar, only, presets, vehicles, tuple(args.overrides))
     result["wall_s"] = time.perf_counter() - t0
-    table = cmp.markdown_table(result)
+    table = cmp.vehicle_table(result) if vehicles else cmp.markdown_table(result)
     if out is not None:
         (out / "compare.md").write_text(table + "\n")
         (out / "compare.json").write_text(json.dumps(cmp.strip_traces(result), indent=1) + "\n")
@@ -306,6 +317,39 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def gains_report(cfg) -> dict:
+    """The vehicle rule's inputs and numbers (offboard.control.vehicle_gains) beside the gains
+    the config really uses (a key set in a preset or with --set wins over the rule)."""
+    from offboard.control.attitude import manifold_bandwidth_rad_s
+    from offboard.control.vehicle_gains import AUTO_KEYS, vehicle_gains
+
+    c = cfg.controller
+    rule = vehicle_gains(cfg.vehicle, cfg.gravity_m_s2,
+                         c.rate_loop_bandwidth_rad_s if c.output in ("rates", "attitude") else None)
+    used = {sec: {k: (list(v) if isinstance(v, tuple) else v) for k in keys
+                  for v in [getattr(getattr(cfg, sec), "lambda_" if k == "lambda" else k)]}
+            for sec, keys in AUTO_KEYS.items()}
+    return {"vehicle": cfg.vehicle.name, "output": c.output, "rule": rule, "used": used,
+            "manifold_bandwidth_rad_s": round(manifold_bandwidth_rad_s(cfg.attitude), 3)}
+
+
+def cmd_gains(args) -> int:
+    rep = gains_report(load_config(_resolve_config(args.config), args.overrides))
+    if args.json:
+        print(json.dumps(rep))
+        return EXIT_OK
+    inp = rep["rule"]["inputs"]
+    print(f"  vehicle {rep['vehicle']}, output {rep['output']}")
+    for k, v in inp.items():
+        print(f"  {k:<32} {v}")
+    print(f"  {'key':<32} {'rule':<24} used")
+    for sec in ("attitude", "position"):
+        for k, v in rep["rule"][sec].items():
+            print(f"  {sec + '.' + k:<32} {str(v):<24} {rep['used'][sec][k]}")
+    print(f"  {'manifold bandwidth (used)':<32} {rep['manifold_bandwidth_rad_s']} rad/s")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="offboard", description=__doc__.splitlines()[0],
                 epilog="Exit codes: 0 done, 1 a flight or check failed, 2 a user mistake (one line on stderr), "
@@ -322,6 +366,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--check", action="store_true", help="exit 1 if the acceptance bounds are missed")
     s.set_defaults(func=cmd_simulate)
 
+    gn = sub.add_parser("gains", help="the gains the vehicle rule derives (attitude/position gains: auto) and those used")
+    _add_config_args(gn)
+    gn.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    gn.set_defaults(func=cmd_gains)
+
     pl = sub.add_parser("plot", help="figures from a CSV flight log")
     pl.add_argument("log", metavar="LOG.csv",
                     help="a flight log: flight.csv of fly/demo or simulate.csv of simulate --out")
@@ -334,6 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--controllers", default=",".join(CONTROLLERS),
                    help="comma-separated (default: %(default)s)")
     c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
+    c.add_argument("--vehicles", default=None, metavar="NAMES",
+                   help="every scenario on each of these vehicles of config/vehicles (comma-separated, or all)")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one key in every scenario, after its own, e.g. --set sim.mixer=clip (repeatable)")
     c.add_argument("--duration", type=float, default=None, help="seconds, for every scenario (default: the file's)")
     c.add_argument("--json", action="store_true", help="one JSON object on stdout")
     c.add_argument("--out", default=None, help="folder for compare.md, compare.json and compare_<scenario>.png")
@@ -381,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # into a traceback (a caller's own handler stays)
         print("offboard: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `offboard ... | head`: the reader left; no traceback, as cat does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the interpreter's final flush must not fail again
+        return 141  # 128 + SIGPIPE, the shell's code for a closed pipe
 
 
 if __name__ == "__main__":  # `python -m offboard.cli`: use the importable module's classes

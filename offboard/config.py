@@ -24,7 +24,7 @@ from typing import Any, Literal, Union, get_args, get_origin
 
 import yaml
 
-from offboard.params import Config, VehicleParams
+from offboard.params import Config, ControllerConfig, VehicleParams
 
 
 class ConfigError(Exception):
@@ -216,6 +216,9 @@ def load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
             raise ConfigError(f"{path}: extends: {ppath.resolve()}: {_after_path(str(exc), ppath.resolve())}") from None
         raise
     base_origins = base.pop(ORIGINS)
+    for sec, keys in _auto_keys().items():  # `gains: auto` here: the parents' gains give way
+        if isinstance(data.get(sec), dict) and data[sec].get("gains") == "auto" and isinstance(base.get(sec), dict):
+            base[sec] = {k: v for k, v in base[sec].items() if k not in keys}
     if isinstance(vehicle, str):  # a vehicle file replaces the parent's vehicle section whole
         base.pop("vehicle", None)
         base_origins = {k: v for k, v in base_origins.items() if not k.startswith("vehicle.")}
@@ -278,6 +281,35 @@ def defaults_note(path: str | Path) -> str | None:
             f"not config/default.yaml's; add `extends: default.yaml` (a path relative to the file) to start from it")
 
 
+def _auto_keys() -> dict:
+    from offboard.control.vehicle_gains import AUTO_KEYS
+
+    return AUTO_KEYS
+
+
+def _fill_auto_gains(data: dict, where: str) -> None:
+    """``attitude.gains: auto`` / ``position.gains: auto``: the keys the preset does not set
+    come from the vehicle (offboard.control.vehicle_gains); the ``gains`` key is removed."""
+    auto = [sec for sec in ("attitude", "position") if isinstance(data.get(sec), dict) and "gains" in data[sec]]
+    if not auto:
+        return
+    for sec in auto:
+        if data[sec]["gains"] != "auto":
+            raise ConfigError(f"{where}: {sec}.gains: must be auto (or absent), got {_one_line(data[sec]['gains'])}")
+    from offboard.control.vehicle_gains import vehicle_gains
+
+    vdata = {k: v for k, v in (data.get("vehicle") or {}).items() if k != "__file__"}
+    vehicle = build(VehicleParams, vdata, "vehicle")
+    ctrl = data.get("controller") or {}
+    bw = ctrl.get("rate_loop_bandwidth_rad_s", ControllerConfig.rate_loop_bandwidth_rad_s)
+    rule = vehicle_gains(vehicle, float(data.get("gravity_m_s2", 9.8)),
+                         bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None)
+    for sec in auto:
+        del data[sec]["gains"]
+        for k, v in rule[sec].items():
+            data[sec].setdefault(k, v)
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``a.b.c=value`` -> (["a", "b", "c"], value parsed as YAML)."""
     if "=" not in text:
@@ -330,11 +362,27 @@ def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = (
     data = dict(data)
     origins = data.pop(ORIGINS, {})
     data = apply_overrides(data, overrides)
+    vehicle = data.get("vehicle")
+    if isinstance(vehicle, str):  # --set vehicle=FILE (or a bundled vehicle's name)
+        vpath = resolve_vehicle(path, vehicle)
+        data["vehicle"] = _read_yaml(vpath)
+        origins = {k: v for k, v in origins.items() if not k.startswith("vehicle.")}
+        origins.update({k: str(vpath) for k in _leaves(data["vehicle"], "vehicle")})
+    _fill_auto_gains(data, str(path))
     try:
         return build(Config, data)
     except ConfigError as exc:
         msg = str(exc)
         raise ConfigError(f"{error_origin(path, origins, msg, overrides)}: {msg}") from None
+
+
+def resolve_vehicle(preset: Path, name: str) -> Path:
+    """A vehicle given as a file name (relative to the preset, or to the current folder) or as
+    the name of one in the preset's ``vehicles/`` folder (``half_authority_3kg``)."""
+    for cand in (Path(preset).parent / name, Path(name), Path(preset).parent / "vehicles" / f"{name}.yaml"):
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"vehicle: no file {name} (nor {Path(preset).parent / 'vehicles' / (name + '.yaml')})")
 
 
 def load_vehicle(path: str | Path) -> VehicleParams:

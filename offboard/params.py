@@ -64,6 +64,9 @@ class PositionGains:
     # D14 (ours): n_hat does not grow while the last step hit the tilt or thrust clamp or
     # asked the rotors for a wrench they cannot make (adaptation anti-windup)
     anti_windup: bool = False
+    # D15 (ours): leakage, n_hat_dot = eta e_v^2 - leak (n_hat - n_hat0) (sigma-modification):
+    # n_hat decays back to n_hat0 with time constant 1/leak when e_v is small. 0: off (the paper)
+    leak_1_s: float = _f(0.0, ge=0.0)
     bias_gamma: Vec3 = _f((0.5, 0.5, 0.5), ge=0.0)  # d_hat_dot = gamma_d e_v [1/s]
     bias_max_m_s2: float = _f(3.0, ge=0.0)  # |d_hat| <= this
     yaw_deg: Optional[float] = None  # D9: None = the trajectory's yaw
@@ -72,6 +75,9 @@ class PositionGains:
     thrust_max_n: Optional[float] = _f(None, gt=0.0)  # None: the vehicle's rotor limit
     thrust_projection: bool = False  # D13
     thrust_projection_min_frac: float = _f(0.05, ge=0.0, le=1.0)  # floor as a fraction of |f|
+    # D16 (ours): while the tilt clamp is active, D13 projects the clamped force F b3_d on the
+    # body axis instead of f (no full thrust sideways from a vehicle lying on its side)
+    thrust_projection_clamped: bool = False
 
     @property
     def tilt_max_rad(self) -> float:
@@ -100,9 +106,18 @@ class AttitudeGains:
     # D14 (ours): K_hat does not grow while the last step asked the rotors (the vehicle's
     # allocation, offboard.allocation) for a wrench they cannot make
     anti_windup: bool = False
-    rate_ff: Literal["filter", "flat", "none"] = "filter"  # D12
-    filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d
+    # D15 (ours): leakage, K_hat_dot = lambda ||s|| - leak (K_hat - K_hat0) (sigma-modification
+    # with sigma = leak / lambda): K_hat decays back to K_hat0 with time constant 1/leak when
+    # ||s|| is small, and stays bounded by K_hat0 + lambda sup||s|| / leak. 0: off (the paper)
+    leak_1_s: float = _f(0.0, ge=0.0)
+    # D12: w_d, w_d_dot of q_d; "limited" (D16, ours): the attitude loop tracks a reference
+    # q_r that follows q_d with its body rate and acceleration limited (offboard.control.reference)
+    rate_ff: Literal["filter", "flat", "none", "limited"] = "filter"
+    filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d (and D16's bandwidth)
     filter_zeta: float = _f(1.0, gt=0.0)
+    ref_rate_max_rad_s: Vec3 = _f((6.0, 6.0, 2.0), gt=0.0)  # D16: |w_r| per axis (roll, pitch, yaw)
+    ref_acc_max_rad_s2: Vec3 = _f((20.0, 20.0, 4.0), gt=0.0)  # D16: |w_r_dot| per axis
+    ref_tilt_priority_deg: float = _f(10.0, gt=0.0)  # D16: heading waits while the tilt error >> this
     torque_max_nm: Optional[Vec3] = _f(None, gt=0.0)  # None: no clamp beyond allocation
 
     @property
@@ -125,6 +140,9 @@ class ControllerConfig:
     # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.rt); 0: normal
     # scheduling. Asked for and not permitted -> a one-line error, not a silent fallback.
     realtime_priority: int = _f(0, ge=0, le=99)
+    # the autopilot's rate-loop bandwidth: with output rates/attitude, `gains: auto` keeps the
+    # manifold bandwidth below 0.65 of it (PX4's default-tuned rate loop: about 12 rad/s)
+    rate_loop_bandwidth_rad_s: float = _f(12.0, gt=0.0)
 
 
 # --- trajectory ----------------------------------------------------------------------------
@@ -205,6 +223,9 @@ class SimConfig:
     initial: InitialState = InitialState()
     param_variation: ParamVariation = ParamVariation()
     motors: bool = False  # rotor speeds with lag and limits; False: F, tau applied directly
+    # wrench -> rotor speeds when motors is on (offboard.allocation.Mixer): "priority"
+    # (roll/pitch, then thrust, then yaw, as PX4 without airmode) or "clip" (per rotor)
+    mixer: Literal["priority", "clip"] = "priority"
     force_disturbance_ned_n: Vec3 = (0.0, 0.0, 0.0)
     torque_disturbance_frd_nm: Vec3 = (0.0, 0.0, 0.0)
     drag_linear_n_s_m: Vec3 = _f((0.0, 0.0, 0.0), ge=0.0)  # per axis, on air-relative velocity
