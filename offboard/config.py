@@ -287,7 +287,7 @@ def _auto_keys() -> dict:
     return AUTO_KEYS
 
 
-def _fill_auto_gains(data: dict, where: str) -> None:
+def _fill_auto_gains(data: dict) -> None:
     """``attitude.gains: auto`` / ``position.gains: auto``: the keys the preset does not set
     come from the vehicle (offboard.control.vehicle_gains); the ``gains`` key is removed."""
     auto = [sec for sec in ("attitude", "position") if isinstance(data.get(sec), dict) and "gains" in data[sec]]
@@ -295,7 +295,7 @@ def _fill_auto_gains(data: dict, where: str) -> None:
         return
     for sec in auto:
         if data[sec]["gains"] != "auto":
-            raise ConfigError(f"{where}: {sec}.gains: must be auto (or absent), got {_one_line(data[sec]['gains'])}")
+            raise ConfigError(f"{sec}.gains: must be auto (or absent), got {_one_line(data[sec]['gains'])}")
     from offboard.control.vehicle_gains import vehicle_gains
 
     vdata = {k: v for k, v in (data.get("vehicle") or {}).items() if k != "__file__"}
@@ -368,8 +368,8 @@ def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = (
         data["vehicle"] = _read_yaml(vpath)
         origins = {k: v for k, v in origins.items() if not k.startswith("vehicle.")}
         origins.update({k: str(vpath) for k in _leaves(data["vehicle"], "vehicle")})
-    _fill_auto_gains(data, str(path))
     try:
+        _fill_auto_gains(data)  # reads the vehicle: its errors are named like the others
         return build(Config, data)
     except ConfigError as exc:
         msg = str(exc)

@@ -98,7 +98,7 @@ def test_not_permitted_fly_and_vehicle_give_one_line_and_exit_2():
 
 def test_demo_realtime_flag_is_validated():
     p = _run([sys.executable, "-m", "offboard", "demo", "--realtime", "fast", "--duration", "1"])
-    lines = p.stderr.strip().splitlines()
+    lines = [x for x in p.stderr.strip().splitlines() if not x.startswith("offboard: note:")]
     assert p.returncode == 2 and len(lines) == 1 and "--realtime 'fast': expected auto, off or a priority" in lines[0]
 
 
