@@ -34,7 +34,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Mapping, Optional, Sequence
+from typing import Callable, Literal, Mapping, Optional, Sequence
 
 Autopilot = Literal["ardupilot", "px4"]
 
@@ -391,6 +391,7 @@ class ArduPilotSitlConfig:
     start_timeout_s: float = 15.0  # until its first MAVLink datagram
     stop_timeout_s: float = 5.0  # after SIGTERM, before SIGKILL
     folder: Optional[Path] = None  # None: a fresh temporary folder
+    extra_defaults: tuple[Path, ...] = ()  # loaded after ``defaults`` (later files win)
 
     def defaults_file(self) -> Optional[Path]:
         if self.defaults is not None:
@@ -485,24 +486,29 @@ class ArduPilotSitl(_SitlBase):
         c = self.config
         cmd = [str(c.binary), "--model", c.model, "--speedup", f"{c.speedup:g}", "-I", str(instance),
                "--home", c.home, "--serial0", f"udpclient:{LOOPBACK}:{port}"]
-        defaults = c.defaults_file()
-        if defaults is not None:
-            cmd += ["--defaults", str(defaults)]
+        files = [str(f) for f in (c.defaults_file(), *c.extra_defaults) if f is not None]
+        if files:
+            cmd += ["--defaults", ",".join(files)]
         return cmd + list(c.extra_args)
 
-    def start(self) -> SitlProcess:
+    def start(self, on_instance: Optional[Callable[[int], None]] = None) -> SitlProcess:
+        """``on_instance(N)``: called with the instance number once it is claimed, before the
+        binary starts (to start what listens on that instance's ports, e.g. a JSON physics
+        on 9002 + 10 N); what it raises stops the start."""
         if self.process is not None:
             raise SitlError("SITL already started")
         c = self.config
         why = _usable(Path(c.binary))
         if why is not None:
             raise SitlNotFound(f"{LABEL['ardupilot']} binary {c.binary}: {why}")
-        defaults = c.defaults_file()
-        if defaults is not None and not defaults.is_file():
-            raise SitlError(f"{defaults}: no such parameter defaults file")
+        for defaults in (c.defaults_file(), *c.extra_defaults):
+            if defaults is not None and not Path(defaults).is_file():
+                raise SitlError(f"{defaults}: no such parameter defaults file")
         self._lock = claim_instance("ardupilot", c.instances)
         sock = None
         try:
+            if on_instance is not None:
+                on_instance(self._lock.instance)
             sock = _loopback_udp_socket()  # held until the first datagram: nobody else takes the port
             port = sock.getsockname()[1]
             folder = _fresh_folder(c.folder, f"offboard-sitl-ardupilot-I{self._lock.instance}-")

@@ -4,6 +4,13 @@
                 [--firmware VERSION] [--sysid N] [--compid N] [--speed K] [--log-dir DIR]
                 [--duration S] [--home LAT,LON,ALT] [--key-file PATH [--require-signing]]
                 [--fault SPEC ...]
+    sim-vehicle --physics-for ardupilot [--port P] [--config FILE] [--set KEY=VALUE ...]
+                [--log-dir DIR] [--duration S]
+
+``--physics-for ardupilot``: no MAVLink face and no emulated autopilot; the plant is the
+physics of ArduPilot's own SITL firmware (``arducopter --model JSON:127.0.0.1``), in lockstep
+over its JSON interface on UDP 127.0.0.1:P (default 9002, +10 per SITL instance):
+``sim_bridge.ardupilot_json``, docs/ardupilot-physics.md.
 
 ``--firmware`` (ArduPilot only) picks the ArduCopter version emulated: default 4.7.0-dev
 (the SITL in ../shared/sitl); ``4.0.7`` (any 4.0.x) has no GUID_OPTIONS parameter (the
@@ -98,6 +105,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --key-file: drop (and count) unsigned, badly signed and replayed frames")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="run the physics thread at Linux SCHED_FIFO priority PRIO (1..99; default 0: normal)")
+    p.add_argument("--physics-for", choices=("ardupilot",), default=None,
+                   help="be the physics of ArduPilot's SITL (--model JSON) instead of a MAVLink vehicle")
+    p.add_argument("--port", type=int, default=None,
+                   help="with --physics-for: UDP port for the servo packets (default 9002; +10 per SITL -I)")
+    p.add_argument("--print-parm", action="store_true",
+                   help="with --physics-for: print the firmware parameter file for this vehicle and exit")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault at simulated time T: reboot@T (boot clock and mode reset), "
                         "motor=I:SCALE@T (rotor I, 0..3, max speed times SCALE)")
@@ -130,6 +143,24 @@ def _parse_faults(specs: list[str]):
     return out
 
 
+def _check_physics_for(args) -> None:
+    if args.print_parm and not args.physics_for:
+        raise _UsageError("--print-parm goes with --physics-for ardupilot")
+    if args.port is not None and not args.physics_for:
+        raise _UsageError("--port goes with --physics-for ardupilot (the MAVLink side takes --url)")
+    if not args.physics_for:
+        return
+    if args.port is not None and not 1 <= args.port <= 65535:
+        raise _UsageError(f"--port {args.port}: must be in 1..65535")
+    for flag, given in (("--fault", args.fault), ("--zenoh", args.zenoh), ("--key-file", args.key_file),
+                        ("--firmware", args.firmware), ("--home", args.home), ("--realtime", args.realtime),
+                        ("--url", args.url != DEFAULT_URL), ("--autopilot", args.autopilot != "px4"),
+                        ("--speed", args.speed != 1.0)):
+        if given:
+            raise _UsageError(f"--physics-for ardupilot: {flag} is not offered (the firmware has the MAVLink "
+                              f"side and sets the pace; its --home sets the origin)")
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     try:
         args = build_parser().parse_args(argv)
@@ -155,6 +186,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             except ValueError as exc:
                 raise _UsageError(f"--firmware: {exc}") from None
         faults = _parse_faults(args.fault)
+        _check_physics_for(args)
         key = None
         if args.require_signing and not args.key_file:
             raise _UsageError("--require-signing needs --key-file")
@@ -171,6 +203,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     except ConfigError as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
+    if args.physics_for:
+        from offboard.config import config_to_dict
+        from sim_bridge.ardupilot_json import DEFAULT_PORT, PARM_HEADER, firmware_params, format_parm, serve
+        if args.print_parm:
+            config = args.config or "config/default.yaml"
+            print(format_parm(firmware_params(cfg.vehicle, cfg.gravity_m_s2),
+                              PARM_HEADER.format(name=cfg.vehicle.name, config=config)), end="")
+            return 0
+        return serve(cfg, DEFAULT_PORT if args.port is None else args.port, args.log_dir, args.duration,
+                     config_to_dict(cfg))
     from sim_bridge.mavlink_face import FaceError, Home, MavlinkFace, TlogWriter
     from sim_bridge.vehicle import SimVehicle
 
