@@ -17,7 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 READY_TIMEOUT_S = 15.0
@@ -66,7 +66,10 @@ def _log(quiet: bool):
 
 
 def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
-                title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink") -> int:
+                title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink",
+                post: Optional[Callable] = None) -> int:
+    """``post(result, figures)``: called after the flight, before the summary is written and
+    printed; may add keys to ``figures``."""
     from offboard import link as L
     from offboard.flight import FlightSetupError, accepted, fly, write_outputs
 
@@ -100,6 +103,8 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
     fig["accepted"] = accepted(res.figures, fcfg.base)
     if extra:
         fig.update(extra)
+    if post is not None:
+        post(res, fig)
     if out:
         fig["files"] = write_outputs(res, Path(out), title)
         if (Path(out) / "flight.tlog").exists():
@@ -287,6 +292,8 @@ def cmd_demo(args) -> int:
         from offboard.cli_sitl import cmd_demo_sitl
 
         return cmd_demo_sitl(args)
+    if getattr(args, "physics", "sitl") != "sitl":
+        raise _usage("--physics bundled: only with --autopilot ardupilot-sitl (the bundled vehicle is bundled already)")
     if args.autopilot == "px4-sitl":
         from offboard.cli_sitl import cmd_demo_px4_sitl
 
@@ -374,6 +381,10 @@ def add_subcommands(sub) -> None:
                    help="what is sent: body rates + thrust, attitude + thrust, torque + thrust (bundled vehicle "
                         "only), or position: the autopilot's own position control flying the same reference, "
                         "the baseline (ardupilot-sitl and px4-sitl only; default: %(default)s)")
+    d.add_argument("--physics", choices=("sitl", "bundled"), default="sitl",
+                   help="--autopilot ardupilot-sitl only: the firmware's own built-in quad (sitl, default), or the "
+                        "bundled model of --config behind the firmware over its JSON interface (bundled; "
+                        "config/ardupilot-json.yaml unless --config; docs/ardupilot-physics.md)")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.add_argument("--key-file", default=None, metavar="PATH",

@@ -8,6 +8,13 @@ through the same ``fly`` path as ``offboard fly`` with ``config/ardupilot-sitl.y
 (its console log, ``logs/`` with the dataflash ``.BIN``, ``eeprom.bin``) to ``OUT/sitl/``.
 The exit code is the flight's (0 only if it landed and met the acceptance bounds).
 
+``--physics bundled`` puts the bundled model of the config (default
+``config/ardupilot-json.yaml``: the paper's vehicle) behind the same firmware:
+``sim-vehicle --physics-for ardupilot`` on UDP 9002 + 10 N as its JSON physics, in lockstep,
+ArduCopter parameters derived for the model (``OUT/ardupilot-physics.parm``), the ground
+truth in ``OUT/physics/physics.jsonl`` and, in the summary, ``physics`` with the lockstep
+counters and the truth against the firmware's estimate (docs/ardupilot-physics.md).
+
 ``--autopilot px4-sitl`` does the same with PX4's own firmware (SIH physics, airframe 10040):
 a fresh temporary folder and a free instance number, the test rig's estimator tuning for
 SIH's sensor noise set first (:data:`PX4_RIG_PARAMS`), a bounded wait until it can arm
@@ -54,8 +61,12 @@ def cmd_demo_sitl(args) -> int:
         found = S.find_binary("ardupilot", args.sitl_binary)
     except S.SitlNotFound as exc:
         raise _usage(str(exc)) from None
-    config = args.config or SITL_CONFIG
+    bundled = getattr(args, "physics", "sitl") == "bundled"
+    config = args.config or (BUNDLED_CONFIG if bundled else SITL_CONFIG)
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={SITL_DEMO_RATE_HZ[args.output]:g}"]
+    if bundled:  # ArduCopter linearises its throttle (MOT_THST_EXPO): thrust is linear in it, anchored
+        # at the hover throttle it reports (and learns); the model's own curve stays the physics'
+        overrides += list(BUNDLED_CONTROLLER_OVERRIDES)
     overrides += args.overrides + zenoh_overrides(args.zenoh)
     fcfg = _load(config, overrides)
     _check_bus(fcfg, args.backend)
@@ -66,10 +77,18 @@ def cmd_demo_sitl(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     timeout_s = DEFAULT_TIMEOUT_S
-    sitl = S.ArduPilotSitl(S.ArduPilotSitlConfig(found.path))
+    physics = BundledPhysics(config, args.overrides, out, log) if bundled else None
+    if physics is not None:
+        try:
+            sitl_cfg = physics.sitl_config(found.path, fcfg.base)
+        except ValueError as exc:
+            raise _usage(str(exc)) from None
+    else:
+        sitl_cfg = S.ArduPilotSitlConfig(found.path)
+    sitl = S.ArduPilotSitl(sitl_cfg)
     try:
         try:
-            proc = sitl.start()
+            proc = sitl.start(on_instance=None if physics is None else physics.start)
         except S.SitlError as exc:
             print(f"offboard: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
@@ -90,9 +109,12 @@ def cmd_demo_sitl(args) -> int:
             f"EKF origin at {_s(ready.ekf_origin_text_s)}, EKF using GPS at {_s(ready.using_gps_text_s)})")
         extra = {"autopilot": "ardupilot-sitl",
                  "sitl": {**proc.as_dict(), "log_dir": str(out / "sitl"), "readiness": ready.as_dict()}}
-        return _run_flight(fcfg, proc.url, args.duration, str(out), args.json,
-                           f"(demo, ardupilot-sitl, {args.output})", extra=extra)
+        title = f"(demo, ardupilot-sitl{', bundled physics' if physics else ''}, {args.output})"
+        return _run_flight(fcfg, proc.url, args.duration, str(out), args.json, title, extra=extra,
+                           post=None if physics is None else (lambda res, fig: physics.report(res, fig, fcfg.base)))
     finally:
+        if physics is not None:
+            physics.stop()
         sitl.stop()
         proc = sitl.process  # also when it failed to start: its console log says why
         if proc is not None:
@@ -103,6 +125,90 @@ def cmd_demo_sitl(args) -> int:
                 print(f"offboard: warning: could not copy the SITL folder {proc.folder}: {exc}", file=sys.stderr)
             else:
                 proc.remove_folder()
+
+
+BUNDLED_CONFIG = "config/ardupilot-json.yaml"
+BUNDLED_CONTROLLER_OVERRIDES = ("vehicle.thrust_model_factor=0", "mission.hover_throttle_param=true",
+                                "mission.set_guid_options=true")
+
+
+class BundledPhysics:
+    """``sim-vehicle --physics-for ardupilot`` as the SITL's physics (``--model JSON``): the
+    model of the flight's config (with the same ``--set`` overrides), one frame per main-loop
+    cycle (SIM_RATE_HZ 400, the model stepped at 400 Hz), ArduCopter parameters derived for it
+    (``sim_bridge.ardupilot_json.firmware_params``, written to ``OUT/ardupilot-physics.parm``),
+    its ground truth in ``OUT/physics/physics.jsonl``."""
+
+    def __init__(self, config: str, overrides: list, out: Path, log) -> None:
+        from offboard.cli import _resolve_config
+
+        self.config, self.overrides, self.out, self.log = config, list(overrides), out, log
+        self.config_path = str(_resolve_config(config))  # the physics runs from any folder too
+        self.proc = None
+        self.log_dir = out / "physics"
+
+    def sitl_config(self, binary: Path, cfg):
+        from offboard import sitl as S
+        from sim_bridge.ardupilot_json import PARM_HEADER, firmware_params, format_parm
+
+        parm = self.out / "ardupilot-physics.parm"
+        if cfg.vehicle.frame not in ("quad_x", "quad_plus"):
+            raise ValueError(f"--physics bundled: vehicle.frame {cfg.vehicle.frame} has no ArduPilot layout here")
+        parm.write_text(format_parm(firmware_params(cfg.vehicle, cfg.gravity_m_s2),
+                                    PARM_HEADER.format(name=cfg.vehicle.name, config=self.config)))
+        return S.ArduPilotSitlConfig(binary, model="JSON:127.0.0.1", extra_defaults=(parm,), start_timeout_s=30.0)
+
+    def start(self, instance: int) -> None:
+        import os
+        import select
+        import subprocess
+
+        from offboard.sitl import SitlError
+        port = 9002 + 10 * instance
+        sets = ["--set", "sim.physics_rate_hz=400"] + [a for o in self.overrides for a in ("--set", o)]
+        cmd = [sys.executable, "-m", "sim_bridge", "--physics-for", "ardupilot", "--config", self.config_path, *sets,
+               "--port", str(port), "--log-dir", str(self.log_dir)]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        r, _, _ = select.select([self.proc.stdout], [], [], 30.0)
+        line = self.proc.stdout.readline() if r else ""
+        if not line.startswith("READY "):
+            self.stop()
+            raise SitlError(f"the bundled physics did not start on UDP {port} (exit {self.proc.returncode})")
+        self.log(f"bundled physics (sim-vehicle --physics-for ardupilot) on UDP 127.0.0.1:{port}, "
+                 f"pid {self.proc.pid}, truth log {self.log_dir / 'physics.jsonl'}")
+
+    def stop(self) -> None:
+        import subprocess
+
+        p = self.proc
+        if p is None or p.poll() is not None:
+            return
+        p.terminate()
+        try:
+            p.wait(10.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5.0)
+        if p.stdout is not None:
+            p.stdout.close()
+
+    def report(self, res, fig: dict, cfg) -> None:
+        """Stop the physics (its log complete), then ``fig["physics"]``: lockstep counters,
+        speed, and the truth against the flight's estimate and reference
+        (``sim_bridge.ardupilot_json.truth_figures``)."""
+        from sim_bridge.ardupilot_json import read_truth_log, truth_figures
+
+        self.stop()
+        try:
+            truth, end = read_truth_log(self.log_dir / "physics.jsonl")
+        except (OSError, ValueError) as exc:
+            fig["physics"] = {"kind": "bundled", "error": str(exc)}
+            return
+        c = res.columns
+        fig["physics"] = {"kind": "bundled", "log": str(self.log_dir / "physics.jsonl"), **end,
+                          **truth_figures(truth, c["t_vehicle"], c["t"], c["pos"], c["ref_pos"],
+                                          cfg.sim.settle_time_s)}
 
 
 def cmd_demo_px4_sitl(args) -> int:

@@ -409,3 +409,63 @@ def format_parm(params: dict[str, float], header: str) -> str:
     lines = [f"# {h}" if h else "#" for h in header.splitlines()]
     lines += [f"{k:<16} {v:g}" for k, v in params.items()]
     return "\n".join(lines) + "\n"
+
+
+# --- ground truth against the flight's log -----------------------------------------------------
+
+def read_truth_log(path) -> tuple[dict, dict]:
+    """``physics.jsonl`` -> (arrays t, pos, q, on_ground of the truth records; the lockstep
+    figures of its end record). ValueError without truth or end record."""
+    import numpy as np
+
+    t, pos, q, ground, end = [], [], [], [], None
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            r = json.loads(line)
+            if r.get("type") == "truth":
+                t.append(r["t"])
+                pos.append(r["pos"])
+                q.append(r["q"])
+                ground.append(bool(r["on_ground"]))
+            elif r.get("type") == "end":
+                end = r
+    if not t or end is None:
+        raise ValueError(f"{path}: no truth records or no end record")
+    figures = {"steps": end["steps"], "frames": None if end["last_frame"] is None else end["last_frame"] + 1,
+               "lockstep": end["last_frame"] is not None and end["steps"] == end["last_frame"] + 1,
+               "resends": end["resends"], "bad_packets": end["bad_packets"], "sim_s": end["t"],
+               "wall_s": end["wall_s"], "real_time_factor": end["real_time_factor"]}
+    return {"t": np.array(t), "pos": np.array(pos), "q": np.array(q), "on_ground": np.array(ground)}, figures
+
+
+def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned_m, settle_s: float) -> dict:
+    """The truth at the flight's samples (linear interpolation at the vehicle's time stamps,
+    which in lockstep are the physics' time): position error of the firmware's estimate
+    (``truth_vs_ekf_*``, every sample in the truth's span; ``_settled`` from ``settle_s`` of
+    trajectory time), the true tracking error against the reference once settled
+    (``truth_pos_rmse_settled_m``, what the flight's own RMSE measures on the estimate), and
+    the largest true tilt in the air."""
+    import numpy as np
+
+    tv = np.asarray(t_vehicle_s, dtype=float)
+    tt = np.asarray(t_traj_s, dtype=float)
+    est = np.asarray(est_pos_ned_m, dtype=float)
+    ref = np.asarray(ref_pos_ned_m, dtype=float)
+    ok = np.isfinite(tv) & np.isfinite(est).all(axis=1) & (tv >= truth["t"][0]) & (tv <= truth["t"][-1])
+    tru = np.column_stack([np.interp(tv[ok], truth["t"], truth["pos"][:, i]) for i in range(3)])
+    err = np.linalg.norm(est[ok] - tru, axis=1)
+    settled = np.isfinite(tt[ok]) & (tt[ok] >= settle_s)
+    track = settled & np.isfinite(ref[ok]).all(axis=1)
+    q = truth["q"]
+    cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+    air = ~truth["on_ground"]
+
+    def rms(x):
+        return float(np.sqrt(np.mean(x * x))) if x.size else None
+
+    return {
+        "truth_vs_ekf_rmse_m": rms(err), "truth_vs_ekf_max_m": float(err.max()) if err.size else None,
+        "truth_vs_ekf_rmse_settled_m": rms(err[settled]), "truth_vs_ekf_samples": int(err.size),
+        "truth_pos_rmse_settled_m": rms(np.linalg.norm(ref[ok][track] - tru[track], axis=1)),
+        "truth_tilt_max_deg": float(np.degrees(np.arccos(np.clip(cos_tilt[air], -1, 1))).max()) if air.any() else 0.0,
+    }

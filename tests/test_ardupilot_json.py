@@ -239,3 +239,26 @@ def test_server_answers_in_lockstep(tmp_path):
     assert end["resends"] == 1 and end["bad_packets"] == 1
     truth = [r for r in recs if r["type"] == "truth"]
     assert len(truth) == 25 and truth[0]["accel_body"] == pytest.approx([0.0, 0.0, -CFG.gravity_m_s2])
+
+
+def test_truth_figures_against_a_hand_computed_case():
+    t = np.linspace(0.0, 10.0, 501)
+    pos = np.column_stack([t, np.zeros_like(t), -np.ones_like(t)])
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1))
+    q[100] = [math.cos(0.5 * 0.1), math.sin(0.5 * 0.1), 0.0, 0.0]  # 0.1 rad of roll once, in the air
+    truth = {"t": t, "pos": pos, "q": q, "on_ground": np.zeros(t.size, dtype=bool)}
+    tv = np.array([1.05, 2.0, 3.0, 4.0, np.nan, 20.0])  # between samples, a gap, past the end
+    est = np.column_stack([tv + 0.03, np.zeros(6), -np.ones(6) + 0.04])  # 5 cm off everywhere
+    ref = np.column_stack([tv, np.full(6, 0.1), -np.ones(6)])
+    f = J.truth_figures(truth, tv, tv - 1.0, est, ref, settle_s=1.5)
+    assert f["truth_vs_ekf_samples"] == 4
+    assert f["truth_vs_ekf_rmse_m"] == pytest.approx(0.05) and f["truth_vs_ekf_max_m"] == pytest.approx(0.05)
+    assert f["truth_vs_ekf_rmse_settled_m"] == pytest.approx(0.05)
+    assert f["truth_pos_rmse_settled_m"] == pytest.approx(0.1)  # samples at t 3 and 4
+    assert f["truth_tilt_max_deg"] == pytest.approx(math.degrees(0.1))
+
+
+def test_demo_physics_bundled_needs_the_real_firmware():
+    out = subprocess.run([sys.executable, "-m", "offboard", "demo", "--physics", "bundled"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--physics bundled: only with --autopilot ardupilot-sitl" in out.stderr

@@ -1,0 +1,58 @@
+"""The paper's vehicle behind ArduPilot's own firmware: ``offboard demo --autopilot
+ardupilot-sitl --physics bundled`` runs the real ArduCopter SITL with the bundled model as its
+JSON physics (sim_bridge.ardupilot_json), flies 20 s from the ground and lands. Without the
+binary this test skips (one reason line); with CI=true it fails (tests/conftest.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+
+pytestmark = [pytest.mark.sitl, pytest.mark.network]
+
+
+def test_demo_on_bundled_physics_behind_real_firmware(ardupilot_sitl_binary, tmp_path):
+    from offboard.sitl import pid_alive
+
+    out = tmp_path / "demo"
+    cmd = [sys.executable, "-m", "offboard", "demo", "--autopilot", "ardupilot-sitl", "--physics", "bundled",
+           "--sitl-binary", str(ardupilot_sitl_binary.path), "--duration", "20", "--set", "sim.settle_time_s=10",
+           "--realtime", "off", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            stdout, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+        for pid in (int(x) for x in re.findall(r"(?:started: instance \d+,|physics.*?,) pid (\d+)", stderr)):
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        pytest.fail(f"demo did not finish within 300 s: {stderr[-2000:]}")
+    assert "Traceback" not in stderr, stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    ph = summary["physics"]
+    print(f"\nbundled physics: exit {proc.returncode}, {summary['exit_reason']}, settled rmse "
+          f"{summary['pos_rmse_settled_m']} m; {json.dumps(ph)}")
+    assert proc.returncode == 0, stderr[-3000:]
+    assert summary["accepted"] and summary["exit_reason"] == "landed" and "FAILSAFE" not in stderr
+    # lockstep: one physics step per servo frame, every frame of the firmware answered
+    assert ph["lockstep"] and ph["steps"] == ph["frames"] > 20 * 400 and ph["bad_packets"] == 0
+    # the firmware's estimate (GPS, baro, compass synthesised from our truth) against the truth
+    assert ph["truth_vs_ekf_rmse_m"] < 0.08 and ph["truth_vs_ekf_max_m"] < 0.25
+    assert ph["truth_vs_ekf_samples"] > 1000
+    assert ph["truth_pos_rmse_settled_m"] < 0.1 and ph["truth_tilt_max_deg"] < 20.0
+    for name in ("flight.csv", "physics/physics.jsonl", "ardupilot-physics.parm", "sitl/arducopter.log"):
+        assert (out / name).is_file(), name
+    assert not pid_alive(summary["sitl"]["pid"])
