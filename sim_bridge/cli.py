@@ -5,12 +5,13 @@
                 [--duration S] [--home LAT,LON,ALT] [--key-file PATH [--require-signing]]
                 [--fault SPEC ...]
     sim-vehicle --physics-for ardupilot [--port P] [--config FILE] [--set KEY=VALUE ...]
-                [--log-dir DIR] [--duration S]
+                [--log-dir DIR] [--duration S] [--print-parm]
 
 ``--physics-for ardupilot``: no MAVLink face and no emulated autopilot; the plant is the
 physics of ArduPilot's own SITL firmware (``arducopter --model JSON:127.0.0.1``), in lockstep
 over its JSON interface on UDP 127.0.0.1:P (default 9002, +10 per SITL instance):
-``sim_bridge.ardupilot_json``, docs/ardupilot-physics.md.
+``sim_bridge.ardupilot_json``, docs/ardupilot-physics.md. ``--print-parm`` prints the
+ArduCopter parameter file derived for the config's vehicle instead.
 
 ``--firmware`` (ArduPilot only) picks the ArduCopter version emulated: default 4.7.0-dev
 (the SITL in ../shared/sitl); ``4.0.7`` (any 4.0.x) has no GUID_OPTIONS parameter (the
