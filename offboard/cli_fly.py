@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 READY_TIMEOUT_S = 15.0
@@ -73,10 +73,11 @@ def _log(quiet: bool):
 
 def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
                 title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink",
-                vehicle: Optional[tuple[subprocess.Popen, Path]] = None) -> int:
+                vehicle: Optional[tuple[subprocess.Popen, Path]] = None, post: Optional[Callable] = None) -> int:
     """Fly, then (``vehicle``: the bundled vehicle and its ``vehicle.jsonl``) wait until that
     vehicle is down or holding, stop it, and write the summary; its end goes in as
-    ``vehicle_end``.
+    ``vehicle_end``. ``post(result, figures)``: called after the flight, before the summary is
+    written and printed; may add keys to ``figures``.
 
     ``accepted`` is the acceptance bounds and an end in "landed" or "holding". A SIGINT
     (exit 130, ``interrupted`` true) during the flight ends it in the failsafe
@@ -112,11 +113,11 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
             _log(quiet)(f"vehicle: {down['end']}")
         # inside: a further Ctrl-C while the outputs are written is counted, not raised (they are
         # bounded, and the summary is always written)
-        return _summarize(res, fcfg, intr, down, extra, out, title, as_json, backend)
+        return _summarize(res, fcfg, intr, down, extra, out, title, as_json, backend, post)
 
 
 def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optional[dict], out: Optional[str],
-               title: str, as_json: bool, backend: str) -> int:
+               title: str, as_json: bool, backend: str, post: Optional[Callable] = None) -> int:
     """The summary (figures, loop, modes, end) written and printed; the exit code."""
     from offboard.flight import accepted, write_outputs
 
@@ -136,6 +137,8 @@ def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optiona
         fig["vehicle_end"] = down
     if extra:
         fig.update(extra)
+    if post is not None:
+        post(res, fig)
     if out:
         fig["files"] = write_outputs(res, Path(out), title)
         if (Path(out) / "flight.tlog").exists():
@@ -333,6 +336,8 @@ def cmd_demo(args) -> int:
         from offboard.cli_sitl import cmd_demo_sitl
 
         return cmd_demo_sitl(args)
+    if getattr(args, "physics", "sitl") != "sitl":
+        raise _usage("--physics bundled: only with --autopilot ardupilot-sitl (the bundled vehicle is bundled already)")
     if args.autopilot == "px4-sitl":
         from offboard.cli_sitl import cmd_demo_px4_sitl
 
@@ -443,6 +448,10 @@ def add_subcommands(sub) -> None:
                    help="what is sent: body rates + thrust, attitude + thrust, torque + thrust (bundled vehicle "
                         "only), or position: the autopilot's own position control flying the same reference, "
                         "the baseline (ardupilot-sitl and px4-sitl only; default: %(default)s)")
+    d.add_argument("--physics", choices=("sitl", "bundled"), default="sitl",
+                   help="--autopilot ardupilot-sitl only: the firmware's own built-in quad (sitl, default), or the "
+                        "bundled model of --config behind the firmware over its JSON interface (bundled; "
+                        "config/ardupilot-json.yaml unless --config; docs/ardupilot-physics.md)")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.add_argument("--key-file", default=None, metavar="PATH",
