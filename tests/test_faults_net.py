@@ -167,7 +167,9 @@ def test_ctrl_c_in_every_phase_of_the_mission(tmp_path):
             # loop, Ctrl-C just stops the program (130, the flight "landed" and says it was
             # interrupted), or it came after the result was out (0)
             assert oc.controller_rc in (0, 130) and oc.end_state in ("LAND", "disarmed"), (phase, oc.exit_reason)
-            assert not oc.fig or oc.fig["interrupted"] is (oc.controller_rc == 130), (phase, oc.controller_rc)
+            # a summary that says interrupted comes with exit 130; a signal that arrives after the
+            # summary was written also exits 130, with a summary that could not know of it
+            assert not oc.fig or not oc.fig["interrupted"] or oc.controller_rc == 130, (phase, oc.controller_rc)
             continue
         assert oc.controller_rc == 130, (phase, oc.controller_rc, oc.exit_reason)
         if phase in ("WAIT_ESTIMATE", "STREAM_WARMUP", "TAKEOFF", "FLY"):  # phases that last long enough to hit

@@ -157,7 +157,9 @@ def test_ardupilot_guided_climb_then_timeout_and_land(sim_vehicle, mav_client):
     c.wait("HEARTBEAT", lambda m: m.custom_mode == APM_LAND, 4.0)
 
 
-@pytest.mark.parametrize("speed", [1.0, 5.0])
+# 2.5, not more: with rotors on, the vehicle takes about 40 % of a core at real time, so at 5x
+# it needs two cores and measured 3.9x on the CI machine (the speed-up is then not the protocol's)
+@pytest.mark.parametrize("speed", [1.0, 2.5])
 def test_telemetry_rates_follow_set_message_interval(sim_vehicle, mav_client, speed):
     args = ("--set", "sim.initial.pos_ned_m=[0,0,0]")
     v = sim_vehicle(*args, speed=speed)
