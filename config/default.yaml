@@ -41,6 +41,8 @@ sim:
   motors: true                     # rotor speeds, lag and limits
   ground: true
   settle_time_s: 20
+  param_variation:                 # the paper's time-varying mass and inertia, as fractions of
+    relative: true                 #   the vehicle's own (on paper_3kg: the paper's amplitudes)
 
 acceptance:
   pos_rmse_settled_m_max: 0.05

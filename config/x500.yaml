@@ -14,3 +14,4 @@ attitude:
 sim:
   param_variation:
     scale: 0.1                  # the paper's amplitudes (up to 0.04 kg m^2) exceed this J itself
+    relative: false             # (the figures of this preset were flown with absolute amplitudes)

@@ -227,6 +227,10 @@ def cmd_compare(args) -> int:
     from offboard import compare as cmp
 
     sset = cmp.load_scenarios(_resolve_config(args.scenarios))
+    if args.untuned:  # every controller on the base preset, as it ships
+        import dataclasses
+
+        sset = dataclasses.replace(sset, presets={})
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in ctrls if c not in cmp.CONTROLLERS]
     if bad or not ctrls:
@@ -274,8 +278,6 @@ def cmd_compare(args) -> int:
 
 def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicles) -> int:
     if args.monte_carlo is not None:
-        if presets:
-            raise UsageError("--preset: not with --monte-carlo")
         if args.monte_carlo < 1:
             raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
         if only and len(only) > 1:
@@ -283,7 +285,8 @@ def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicl
         scen = only[0] if only else "paper"
         if scen not in names:
             raise UsageError(f"--monte-carlo: scenario {scen} not in {sset.path} (use --only NAME)")
-        mc = cmp.monte_carlo(sset, args.monte_carlo, ctrls, scen, args.duration or 30.0, args.seed, args.jobs, bar)
+        mc = cmp.monte_carlo(sset, args.monte_carlo, ctrls, scen, args.duration or 30.0, args.seed, args.jobs, bar,
+                             presets=presets)
         if out is not None:
             (out / "monte_carlo.json").write_text(json.dumps(mc, indent=1) + "\n")
             (out / "monte_carlo.md").write_text(cmp.monte_carlo_table(mc) + "\n")
@@ -395,8 +398,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "(--only NAME, default paper; --duration default 30 s)")
     c.add_argument("--seed", type=int, default=0, help="Monte Carlo generator seed (default: %(default)s)")
     c.add_argument("--preset", dest="presets", action="append", default=[], metavar="CONTROLLER=PRESET.yaml",
-                   help="fly CONTROLLER with this preset instead of the scenario file's base, e.g. its "
-                        "gains from `offboard tune` (repeatable)")
+                   help="fly CONTROLLER with this preset instead of the scenario file's (its `presets:`, "
+                        "else its base), e.g. its gains from `offboard tune` (repeatable)")
+    c.add_argument("--untuned", action="store_true",
+                   help="ignore the scenario file's `presets:`: every controller on the base preset")
     c.add_argument("--jobs", type=int, default=None, help="worker processes (default: min(2, CPUs))")
     c.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     c.set_defaults(func=cmd_compare)

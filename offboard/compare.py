@@ -37,7 +37,7 @@ import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -159,6 +159,11 @@ class ScenarioSet:
     crash_speed_m_s: float = 2.0
     reach_pos_m: float = 0.1
     reach_att_deg: float = 5.0
+    # a controller's own preset (its tuned gains, extending the base) in place of the base
+    presets: dict = field(default_factory=dict)
+
+    def preset_of(self, controller: str) -> Path:
+        return self.presets.get(controller, self.base)
 
 
 def _num(d: dict, key: str, default: float, where: str, positive: bool = True) -> float:
@@ -183,7 +188,7 @@ def load_scenarios(path: str | Path) -> ScenarioSet:
     that a bad key is one line naming the file, the scenario and the key (ConfigError)."""
     path = Path(path)
     data = _read_yaml(path)
-    known = {"base", "set", "duration_s", "failure", "reach", "scenarios"}
+    known = {"base", "set", "duration_s", "failure", "reach", "scenarios", "presets"}
     for k in data:
         if k not in known:
             raise ConfigError(f"{path}: {k}: unknown key (known: {', '.join(sorted(known))})")
@@ -231,7 +236,30 @@ def load_scenarios(path: str | Path) -> ScenarioSet:
                        _num(fail, "attitude_deg", 30.0, f"{path}: failure"),
                        _num(fail, "crash_speed_m_s", 2.0, f"{path}: failure"),
                        _num(reach, "pos_m", 0.1, f"{path}: reach"),
-                       _num(reach, "att_deg", 5.0, f"{path}: reach"))
+                       _num(reach, "att_deg", 5.0, f"{path}: reach"),
+                       _scenario_presets(data, path, scenarios))
+
+
+def _scenario_presets(data: dict, path: Path, scenarios: list) -> dict:
+    """``presets: {CONTROLLER: FILE}`` of a scenario file (files relative to it): each one
+    loaded with every scenario's overrides, so that a bad one is one line before anything flies."""
+    sec = data.get("presets", {}) or {}
+    if not isinstance(sec, dict):
+        raise ConfigError(f"{path}: presets: must be a mapping CONTROLLER: PRESET.yaml")
+    out = {}
+    for c, f in sec.items():
+        if c not in CONTROLLERS or c == OURS_PUBLISHED:
+            raise ConfigError(f"{path}: presets.{c}: not a tunable controller "
+                              f"(known: {', '.join(x for x in CONTROLLERS if x != OURS_PUBLISHED)})")
+        if not isinstance(f, str) or not (path.parent / f).is_file():
+            raise ConfigError(f"{path}: presets.{c}: {f!r} is not a file beside {path.name}")
+        for sc in scenarios:
+            try:
+                load_config(path.parent / f, list(sc.overrides))
+            except ConfigError as exc:
+                raise ConfigError(f"{path}: presets.{c} ({sc.name}): {exc}") from None
+        out[c] = path.parent / f
+    return out
 
 
 # --- one run ---------------------------------------------------------------------------------
@@ -462,7 +490,7 @@ def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duratio
     presets = presets or {}
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
     fleet = [(None, ())] if not vehicles else [(v, (f"vehicle={v}",)) for v in vehicles]
-    tasks = [Task(sc.name if v is None else f"{sc.name} [{v}]", c, str(presets.get(c, sset.base)),
+    tasks = [Task(sc.name if v is None else f"{sc.name} [{v}]", c, str(presets.get(c, sset.preset_of(c))),
                   (*sc.overrides, *vo, *extra), duration_s or sc.duration_s, sc.judge_after_s, th)
              for v, vo in fleet for sc in sset.scenarios if only is None or sc.name in only for c in controllers]
     # longest first, so that two workers finish together
@@ -472,7 +500,7 @@ def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duratio
     for i, r in zip(order, res):
         rows[i] = r
     return {"rows": rows, "summary": summarize(rows), "scenarios_file": str(sset.path), "base": str(sset.base),
-            "presets": {c: str(p) for c, p in presets.items()}}
+            "presets": {c: str(presets.get(c, sset.preset_of(c))) for c in controllers}}
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -502,8 +530,17 @@ def _f(v, fmt: str = "{:.3g}") -> str:
     return fmt.format(v)
 
 
+def _presets_line(result: dict) -> list[str]:
+    """Which preset each controller flew, when not all flew the base."""
+    own = {c: Path(p).name for c, p in result.get("presets", {}).items() if p != result.get("base")}
+    if not own:
+        return []
+    return ["Presets: " + ", ".join(f"{c} `{p}`" for c, p in own.items())
+            + f"; the others `{Path(result['base']).name}`.", ""]
+
+
 def markdown_table(result: dict) -> str:
-    lines = ["| scenario | controller | pos RMSE settled [m] | max err settled [m] | att err max [deg] | "
+    lines = [*_presets_line(result), "| scenario | controller | pos RMSE settled [m] | max err settled [m] | att err max [deg] | "
              "reach [s] | torque TV [N m/s] | saturated | failure |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result["rows"]:
@@ -587,8 +624,11 @@ class MonteCarloSpec:
 
 def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLLERS, scenario: str = "paper",
                 duration_s: float | None = 30.0, seed: int = 0, jobs: int | None = None,
-                progress: Callable | None = None, spec: MonteCarloSpec = MonteCarloSpec()) -> dict:
-    """N draws (numpy Generator seeded with ``seed``), each flown by every controller."""
+                progress: Callable | None = None, spec: MonteCarloSpec = MonteCarloSpec(),
+                presets: dict[str, str] | None = None) -> dict:
+    """N draws (numpy Generator seeded with ``seed``), each flown by every controller with its
+    own preset (``presets``, else the scenario file's, else its base)."""
+    presets = presets or {}
     sc = next((s for s in sset.scenarios if s.name == scenario), None)
     if sc is None:
         raise ConfigError(f"{sset.path}: no scenario named {scenario}")
@@ -615,7 +655,7 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
                              f"sim.plant_mass_scale={ms:.6g}", f"sim.plant_inertia_scale={js:.6g}",
                              f"sim.force_disturbance_ned_n=[{f[0]:.6g}, {f[1]:.6g}, 0.0]", f"sim.seed={seed + k}")
         for c in controllers:
-            tasks.append(Task(scenario, c, str(sset.base), ov, duration_s or sc.duration_s, sc.judge_after_s, th,
+            tasks.append(Task(scenario, c, str(presets.get(c, sset.preset_of(c))), ov, duration_s or sc.duration_s, sc.judge_after_s, th,
                               trace_points=1, run=k))
     rows = _pool_map(run_task, tasks, jobs or min(2, os.cpu_count() or 1), progress)
     for r in rows:
@@ -641,6 +681,7 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
                     "rmse_p90_m": _finite(np.percentile(e, 90, method="higher")),
                     "rmse_max_m": _finite(e.max())}
     return {"scenario": scenario, "n": n, "seed": seed, "duration_s": duration_s or sc.duration_s,
+            "presets": {c: str(presets.get(c, sset.preset_of(c))) for c in controllers},
             "success_rmse_m": spec.success_rmse_m, "stats": stats, "rows": rows}
 
 

@@ -182,10 +182,14 @@ class InitialState:
 
 @dataclass(frozen=True)
 class ParamVariation:
-    """The paper's four time-varying changes a_i sin(w_i t + p_i), added to the plant only."""
+    """The paper's four time-varying changes a_i sin(w_i t + p_i), added to the plant only.
+    ``relative``: each amplitude scaled by the vehicle's own value over the paper's vehicle's
+    (m 3 kg, J diag(1.5, 1.5, 3) kg m^2), so a 0.6 kg racer sees the same fractions as the
+    paper's 3 kg, not an inertia change 16 times its own."""
 
     enabled: bool = True
     scale: float = _f(1.0, ge=0.0)
+    relative: bool = False
     mapping: tuple[ParamName, ParamName, ParamName, ParamName] = ("mass", "ixx", "iyy", "izz")
 
 

@@ -32,6 +32,9 @@ from offboard.params import SimConfig, VehicleParams
 # Paper Section VI: amplitude, angular frequency [rad/s], phase [rad].
 PAPER_VARIATIONS = ((0.025, 0.03, 0.3), (0.03, 0.02, 0.25), (0.04, 0.04, 0.35), (0.035, 0.015, 0.4))
 _PARAM_INDEX = {"mass": 0, "ixx": 1, "iyy": 2, "izz": 3}
+# The paper's vehicle (Table 3): m, Ixx, Iyy, Izz, the nominal the amplitudes belong to
+# (``ParamVariation.relative`` scales them to another vehicle's own values).
+PAPER_NOMINAL = (3.0, 1.5, 1.5, 3.0)
 
 N_STATE = 17
 
@@ -61,9 +64,12 @@ class PlantParams:
     def build(cls, v: VehicleParams, sim: SimConfig, gravity_m_s2: float) -> "PlantParams":
         var = []
         if sim.param_variation.enabled and sim.param_variation.scale > 0.0:
+            nominal = (v.mass_kg, *v.inertia_kg_m2)
             for name, (a, w, ph) in zip(sim.param_variation.mapping, PAPER_VARIATIONS):
                 if name != "none":
-                    var.append((_PARAM_INDEX[name], a * sim.param_variation.scale, w, ph))
+                    i = _PARAM_INDEX[name]
+                    rel = nominal[i] / PAPER_NOMINAL[i] if sim.param_variation.relative else 1.0
+                    var.append((i, a * sim.param_variation.scale * rel, w, ph))
         A = allocation_matrix(v)
         return cls(
             mass_kg=v.mass_kg,

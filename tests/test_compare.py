@@ -84,6 +84,12 @@ BAD = {
     "not yaml": ("base: [\n", "not valid YAML"),
     "missing base": ("base: nothere.yaml\nscenarios: [{name: a}]\n", "does not exist"),
     "bad duration": ("base: {base}\nscenarios: [{name: a, duration_s: -3}]\n", "duration_s"),
+    "preset of an unknown controller": ("base: {base}\npresets: {lqr: x.yaml}\nscenarios: [{name: a}]\n",
+                                        "presets.lqr: not a tunable controller"),
+    "preset of the published gains": ("base: {base}\npresets: {abc_aftsmc_paper: x.yaml}\nscenarios: [{name: a}]\n",
+                                      "presets.abc_aftsmc_paper"),
+    "missing preset": ("base: {base}\npresets: {geometric: nothere.yaml}\nscenarios: [{name: a}]\n",
+                       "presets.geometric: 'nothere.yaml' is not a file"),
 }
 
 
@@ -131,3 +137,28 @@ def test_reach_time_is_entering_and_staying():
     assert cmp._stay_within(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2]), 0.1) is None
     assert cmp._stay_within(t, np.array([0.0, 0.0, 0.0, 0.0, 0.0, np.nan]), 0.1) is None
     assert cmp._stay_within(t, np.zeros(6), 0.1) == 0.0
+
+
+def test_scenario_file_presets_fly_their_controller_and_untuned_ignores_them(tmp_path, capsys):
+    """`presets:` of a scenario file gives a controller its own preset; --preset wins over it;
+    --untuned flies the base."""
+    default = ROOT / "config" / "default.yaml"
+    (tmp_path / "geo.yaml").write_text(f"extends: {default}\nbaselines: {{geometric: {{kx_scale: 3.0}}}}\n")
+    (tmp_path / "bad.yaml").write_text(f"extends: {default}\nbaselines: {{geometric: {{kx_scale: -1}}}}\n")
+    f = tmp_path / "scenarios.yaml"
+    f.write_text(f"base: {default}\npresets: {{geometric: geo.yaml}}\nset: ['sim.initial.pos_ned_m=[0, 0, -1]']\n"
+                 "scenarios: [{name: paper}]\n")
+    sset = cmp.load_scenarios(f)
+    assert sset.preset_of("geometric") == tmp_path / "geo.yaml" and sset.preset_of("abc_aftsmc") == default
+    tuned = cmp.compare(sset, ["geometric"], 1.5, 1)
+    assert tuned["presets"]["geometric"] == str(tmp_path / "geo.yaml")
+    rc = main(["compare", "--scenarios", str(f), "--controllers", "geometric", "--duration", "1.5", "--json",
+               "--no-progress", "--jobs", "1", "--untuned"])
+    base = json.loads(capsys.readouterr().out)
+    assert rc == 0 and base["presets"]["geometric"] == str(default)
+    assert base["rows"][0]["pos_rmse_settled_m"] != tuned["rows"][0]["pos_rmse_settled_m"]
+    assert "Presets: geometric `geo.yaml`" in cmp.markdown_table(tuned)
+    f.write_text(f.read_text().replace("geo.yaml", "bad.yaml"))  # a preset the config refuses
+    assert main(["compare", "--scenarios", str(f), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "presets.geometric (paper)" in err and "kx_scale" in err

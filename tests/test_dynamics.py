@@ -167,6 +167,25 @@ def test_mass_inertia_follows_section_vi():
         assert q.mass_inertia(17.0) == (3.0, 1.5, 1.5, 3.0)
 
 
+def test_relative_variation_is_the_same_fraction_on_any_vehicle():
+    """relative: a_i times the vehicle's own value over the paper vehicle's: the paper's
+    vehicle sees exactly the paper's amplitudes, a 0.6 kg racer the same fractions."""
+    import dataclasses
+
+    rel = ParamVariation(relative=True)
+    paper = PlantParams.build(VEHICLE, SimConfig(param_variation=rel), G)
+    assert paper.variations == PlantParams.build(VEHICLE, SimConfig(), G).variations
+    small = dataclasses.replace(VEHICLE, mass_kg=0.6, inertia_kg_m2=(0.003, 0.004, 0.006))
+    nominal = np.array([0.6, 0.003, 0.004, 0.006])
+    pr, pa = (PlantParams.build(small, SimConfig(param_variation=pv), G) for pv in (rel, ParamVariation()))
+    for t in np.linspace(0.0, 300.0, 31):
+        m, J = mass_inertia_ref(t, 3.0, (1.5, 1.5, 3.0), ParamVariation())
+        paper_frac = (np.array([m, *J]) - [3.0, 1.5, 1.5, 3.0]) / [3.0, 1.5, 1.5, 3.0]
+        np.testing.assert_allclose((np.array(pr.mass_inertia(t)) - nominal) / nominal, paper_frac, rtol=1e-9, atol=1e-15)
+    # absolute amplitudes exceed this inertia (0.04 kg m^2 on Iyy = 0.004): what relative avoids
+    assert min(pa.mass_inertia(t)[2] for t in np.linspace(0.0, 300.0, 301)) < 0.0
+
+
 # --- RK4 Plant against solve_ivp -------------------------------------------------------------
 
 SEGMENT_S = 0.25
