@@ -341,6 +341,9 @@ def run_task(task: Task) -> dict:
     # the largest after that; meaningful where the reference hovers (level at rest)
     tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
     level = np.nonzero(tilt < 0.01)[0]
+    # and against the controller's own q_d: the attitude error first below 0.01 rad, and its
+    # largest value after that (a recovery that converged and then lost the attitude again)
+    ok = np.nonzero(att < np.degrees(0.01))[0]
     stride = max(1, len(t) // task.trace_points)
     return {
         "scenario": task.scenario,
@@ -354,6 +357,8 @@ def run_task(task: Task) -> dict:
         "reach_time_s": _stay_within(t, att if att_mode else e_pos, reach_a if att_mode else reach_p),
         "level_s": float(t[level[0]]) if len(level) else None,
         "tilt_max_after_level_deg": fin(float(np.degrees(np.nanmax(tilt[level[0]:])))) if len(level) else None,
+        "att_ok_s": float(t[ok[0]]) if len(ok) else None,
+        "att_err_max_after_ok_deg": fin(float(np.nanmax(att[ok[0]:]))) if len(ok) else None,
         "torque_tv": fin(fig.torque_tv),
         "saturated_fraction": fin(fig.saturated_fraction),
         "failure": failure,
@@ -559,12 +564,13 @@ def vehicle_table(result: dict) -> str:
     """The `--vehicles` table: one row per (scenario [vehicle], controller), with the recovery
     figures (level_s: body z within 0.01 rad of the vertical first; the largest tilt after)."""
     lines = ["| scenario [vehicle] | controller | pos RMSE settled [m] | max err settled [m] | level at [s] | "
-             "tilt after [deg] | saturated | failure |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "tilt after [deg] | att err < 0.01 rad at [s] | att err after [deg] | saturated | failure |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result["rows"]:
         lines.append(f"| {r['scenario']} | {r['controller']} | {_f(r['pos_rmse_settled_m'])} | "
                      f"{_f(r['pos_err_max_settled_m'])} | {_f(r.get('level_s'))} | "
-                     f"{_f(r.get('tilt_max_after_level_deg'))} | {_f(r['saturated_fraction'], '{:.1%}')} | "
+                     f"{_f(r.get('tilt_max_after_level_deg'))} | {_f(r.get('att_ok_s'))} | "
+                     f"{_f(r.get('att_err_max_after_ok_deg'))} | {_f(r['saturated_fraction'], '{:.1%}')} | "
                      f"{r['failure'] or 'ok'} |")
     return "\n".join(lines)
 

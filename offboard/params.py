@@ -78,6 +78,10 @@ class PositionGains:
     # D16 (ours): while the tilt clamp is active, D13 projects the clamped force F b3_d on the
     # body axis instead of f (no full thrust sideways from a vehicle lying on its side)
     thrust_projection_clamped: bool = False
+    # D18 (ours): the approach speed m e_p of the virtual velocity (eq. 13) limited to this norm
+    # [m/s] (e_p scaled down in the law): from far away the vehicle flies at a bounded speed
+    # instead of overshooting at the tilt limit. None: off (the paper)
+    approach_speed_m_s: Optional[float] = _f(None, gt=0.0)
 
     @property
     def tilt_max_rad(self) -> float:

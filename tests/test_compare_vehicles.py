@@ -37,6 +37,7 @@ def test_every_scenario_on_each_vehicle_with_the_extra_overrides(tmp_path, monke
     for r in res["rows"]:
         assert r["failure"] is None and r["level_s"] is None  # 20 degrees off, 0.4 s: not level yet
         assert r["tilt_max_after_level_deg"] is None
+        assert r["att_ok_s"] is None and r["att_err_max_after_ok_deg"] is None  # nor within 0.01 rad of q_d
     assert "| tilted [racer_250] | abc_aftsmc |" in cmp.vehicle_table(res)
 
 

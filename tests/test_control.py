@@ -180,6 +180,44 @@ def test_D11_bias_cancels_a_constant_force():
     np.testing.assert_allclose(out.d_hat, d, atol=2e-3)
 
 
+def test_D18_approach_speed_scales_the_position_error_in_the_law():
+    """D18: the law sees e_p scaled so that |m e_p| <= v_max; the reported e_p is not scaled;
+    a v_max above |m e_p| changes nothing, to the last bit."""
+    m, n0, vmax = (0.6, 0.6, 0.8), (1.5, 1.5, 2.0), 3.0
+    kw = dict(law="backstepping", m=m, n_hat0=n0, tilt_max_deg=89.0)
+    p, v = np.array([12.0, -5.0, 2.0]), np.array([0.5, 1.0, -0.3])
+    ref = ref_at(v=(0.2, 0.0, 0.0), a=(0.1, 0.0, 0.0))
+    q = np.array([1.0, 0, 0, 0])
+    off, on = (abc(**kw, approach_speed_m_s=x).update(p, v, q, ref, 0.0) for x in (None, vmax))
+    far = abc(**kw, approach_speed_m_s=1e6).update(p, v, q, ref, 0.0)
+    assert np.array_equal(off.U_ned_m_s2, far.U_ned_m_s2) and np.array_equal(off.q_d_wxyz, far.q_d_wxyz)
+    mv = np.array(m)
+    e = p - ref.pos_ned_m
+    e_s = e * vmax / np.linalg.norm(mv * e)  # independent: the scaled error
+    assert np.linalg.norm(mv * e_s) == pytest.approx(vmax)
+    ev = v - (-mv * e_s + ref.vel_ned_m_s)
+    want = -(1.0 - mv ** 2) * e_s - (mv + np.array(n0)) * ev + ref.acc_ned_m_s2
+    np.testing.assert_allclose(on.U_ned_m_s2, want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(on.e_vel_ned_m_s, ev, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(on.e_pos_ned_m, e)
+    # near the target (|m e_p| < v_max) the law is the unlimited one
+    p_near = np.array([1.0, -0.5, 0.2])
+    a, b = (abc(**kw, approach_speed_m_s=x).update(p_near, v, q, ref, 0.0) for x in (None, vmax))
+    assert np.array_equal(a.U_ned_m_s2, b.U_ned_m_s2)
+    # from far away, on a double integrator, the speed settles at the law's approach speed
+    # v_max (1 + (1 - m^2) / (m (m + n))) (the backstepping cross term adds to m e_p) and the
+    # vehicle stops on the target
+    bound = vmax * (1.0 + (1.0 - m[0] ** 2) / (m[0] * (m[0] + n0[0])))
+    ctrl = abc(**kw, approach_speed_m_s=vmax)
+    pos, vel, dt, vpeak = np.array([20.0, 0.0, 0.0]), np.zeros(3), 0.01, 0.0
+    for _ in range(3000):
+        u = np.array(ctrl.update(pos, vel, q, ref_at(), dt).U_ned_m_s2)
+        vel = vel + u * dt
+        pos = pos + vel * dt
+        vpeak = max(vpeak, float(np.linalg.norm(vel)))
+    assert bound * 0.98 < vpeak < bound * 1.02 and np.linalg.norm(pos) < 1e-3
+
+
 def test_D8_n_hat_adapts_and_clamps():
     ctrl = AdaptiveBackstepping(dataclasses.replace(PositionGains(), eta=(1.0, 1.0, 1.0), n_hat0=(1.0, 1.0, 1.0),
                                                     n_max=1.5), 3.0, G, 1000.0)

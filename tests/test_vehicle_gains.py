@@ -42,8 +42,14 @@ def test_rule_for_each_zoo_vehicle(name):
     assert a["K_max"] == pytest.approx(min(10.0, 0.75 * alpha[0]), rel=6e-3)
     assert a["ref_acc_max_rad_s2"] == pytest.approx([0.6 * x for x in alpha], rel=6e-3)
     assert rule["position"]["m"] == pytest.approx([min(0.8, w_s / 9.6)] * 2 + [1.25 * min(0.8, w_s / 9.6)], rel=6e-3)
+    # D18: an approach speed only where the torque authority binds the manifold bandwidth,
+    # 1.35 m over the time of a bang-bang 90 degree tilt reversal
+    bound = math.sqrt(alpha[0] / 0.2) < min(7.7, 1.0 / v.motor_time_constant_s / 6.4)
+    want = 1.35 / (2.0 * math.sqrt(math.pi / alpha[0])) if bound else None
+    assert rule["position"]["approach_speed_m_s"] == (pytest.approx(want, rel=6e-3) if bound else None)
     # the manifold built from the rule has the bandwidth the rule meant
     cfg = load_config("config/default.yaml", [f"vehicle={name}"])
+    assert cfg.position.approach_speed_m_s == (pytest.approx(want, rel=6e-3) if bound else None)
     assert manifold_bandwidth_rad_s(cfg.attitude) == pytest.approx(w_s, rel=5e-3)
 
 

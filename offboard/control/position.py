@@ -89,6 +89,7 @@ class AdaptiveBackstepping:
         self._leak_rate, self._leak_dt, self._leak = gains.leak_1_s, None, 1.0
         self._project_clamped = gains.thrust_projection_clamped
         self._n_hat0 = tuple(float(n) for n in gains.n_hat0)
+        self._approach = gains.approach_speed_m_s
         self.reset()
 
     def reset(self) -> None:
@@ -122,6 +123,12 @@ class AdaptiveBackstepping:
         ep0 = p[0] - pd[0]  # eq. 9
         ep1 = p[1] - pd[1]
         ep2 = p[2] - pd[2]
+        e_p = (ep0, ep1, ep2)  # reported unscaled
+        if self._approach is not None:  # D18: |m e_p| <= approach speed in the law
+            s = math.sqrt((m0 * ep0) ** 2 + (m1 * ep1) ** 2 + (m2 * ep2) ** 2)
+            if s > self._approach:
+                k = self._approach / s
+                ep0, ep1, ep2 = k * ep0, k * ep1, k * ep2
         ev0 = v[0] - (nm0 * ep0 + vd[0])  # eq. 13, 15
         ev1 = v[1] - (nm1 * ep1 + vd[1])
         ev2 = v[2] - (nm2 * ep2 + vd[2])
@@ -225,5 +232,5 @@ class AdaptiveBackstepping:
             t2 = (c * b0 + s * b1) / (2.0 * t0)
             ch, sh = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
             q_d = (ch * t0, ch * t1 - sh * t2, ch * t2 + sh * t1, sh * t0)
-        return (F, (b0, b1, b2), q_d, (u0, u1, u2), (f0, f1, f2), (ep0, ep1, ep2), (ev0, ev1, ev2),
+        return (F, (b0, b1, b2), q_d, (u0, u1, u2), (f0, f1, f2), e_p, (ev0, ev1, ev2),
                 tilt_clamped, thrust_clamped, n_hat_clamped, bias_clamped)

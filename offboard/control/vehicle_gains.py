@@ -24,6 +24,10 @@ it to the vehicle:
     ref_rate_max = min(6, sqrt(ref_acc pi / 2)) per axis      (a quarter turn, accelerating
                                                                 then braking at ref_acc)
     m_xy     = min(0.8, w_s / 9.6),  m_z = 1.25 m_xy             the position loop ~10x slower
+    approach_speed = 1.35 / T_rev,  T_rev = 2 sqrt(pi / alpha_xy)     (D18) only where the
+               torque authority binds w_s (else none): T_rev is the time a bang-bang reversal
+               of the tilt from +45 to -45 degrees takes; from far away the vehicle covers at
+               most about 1.35 m while the attitude turns the thrust around
 
 AUTO_KEYS lists the keys the rule fills; a key set in the preset that says ``gains: auto`` (or
 in a preset extending it, or with --set) wins over the rule.
@@ -40,7 +44,7 @@ from offboard.params import VehicleParams
 
 AUTO_KEYS = {"attitude": ("gamma1", "gamma2", "eps", "mu1", "K_max", "yaw_gain_scale", "ref_acc_max_rad_s2",
                           "ref_rate_max_rad_s"),
-             "position": ("m",)}
+             "position": ("m", "approach_speed_m_s")}
 DEFAULT_BANDWIDTH_RAD_S = 7.7  # the default preset's manifold bandwidth (gamma1 2, gamma2 6, eps 0.1)
 
 
@@ -74,10 +78,12 @@ def vehicle_gains(v: VehicleParams, gravity_m_s2: float, rate_loop_bandwidth_rad
     if rate_loop_bandwidth_rad_s is not None:
         limits["rate_loop"] = 0.65 * rate_loop_bandwidth_rad_s
     w_s = min(limits.values())
+    binding = min(limits, key=limits.get)
     k = w_s / DEFAULT_BANDWIDTH_RAD_S
     acc = (0.6 * alpha[0], 0.6 * alpha[1], 0.6 * alpha[2])
     rate = tuple(min(6.0, math.sqrt(a * math.pi / 2.0)) for a in acc)
     m_xy = min(0.8, w_s / 9.6)
+    t_rev = 2.0 * math.sqrt(math.pi / a_xy)  # D18: a 90 degree tilt reversal, bang-bang at alpha_xy
     r3 = lambda x: float(f"{x:.3g}")  # noqa: E731 - figures a user reads, three digits
     return {
         "inputs": {"torque_authority_nm": [r3(t) for t in tau], "alpha_rad_s2": [r3(a) for a in alpha],
@@ -85,10 +91,10 @@ def vehicle_gains(v: VehicleParams, gravity_m_s2: float, rate_loop_bandwidth_rad
                    "motor_bandwidth_rad_s": None if math.isinf(w_motor) else r3(w_motor),
                    "rate_loop_bandwidth_rad_s": rate_loop_bandwidth_rad_s,
                    "bandwidth_limits_rad_s": {n: r3(x) for n, x in limits.items()},
-                   "binding": min(limits, key=limits.get)},
+                   "binding": binding},
         "attitude": {"gamma1": r3(2.0 * k), "gamma2": r3(6.0 * k), "eps": 0.1, "mu1": r3(3.0 * k),
                      "K_max": r3(min(10.0, 0.75 * a_xy)),
                      "yaw_gain_scale": r3(min(max(1.88 * math.sqrt(alpha[2] / a_xy), 0.05), 1.0)),
                      "ref_acc_max_rad_s2": [r3(a) for a in acc], "ref_rate_max_rad_s": [r3(r) for r in rate]},
-        "position": {"m": [r3(m_xy), r3(m_xy), r3(1.25 * m_xy)]},
+        "position": {"m": [r3(m_xy), r3(m_xy), r3(1.25 * m_xy)], "approach_speed_m_s": r3(1.35 / t_rev) if binding == "authority" else None},
     }
