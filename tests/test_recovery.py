@@ -19,7 +19,7 @@ HOVER_AUTHORITY_NM = 4 * (3.0 * 9.8 / 4) * 0.5 / math.sqrt(2.0)  # 10.4 N m
 START = ["vehicle=half_authority_3kg", "trajectory.type=hover", "trajectory.center_ned_m=[0, 0, -20]",
          "sim.initial.pos_ned_m=[0, 0, -20]", "sim.initial.rpy_deg=[60, 30, 0]"]
 LIMITED = ["attitude.rate_ff=limited", "position.thrust_projection_clamped=true", "attitude.ref_rate_max_rad_s=[3, 3, 0.6]",
-           "attitude.ref_acc_max_rad_s2=[5.5, 5.5, 0.35]"]
+           "attitude.ref_acc_max_rad_s2=[5.5, 5.5, 0.35]", "position.approach_speed_m_s=null"]  # D16 alone
 
 
 def _run(extra):
@@ -42,6 +42,45 @@ def test_limited_reference_keeps_the_torque_within_the_vehicle_authority():
 
 @pytest.mark.slow
 def test_filtered_q_d_asks_for_many_times_the_authority():
-    t, ang, tq_max, _ = _run(["attitude.rate_ff=filter"])
+    t, ang, tq_max, _ = _run(["attitude.rate_ff=filter", "position.approach_speed_m_s=null"])  # D18 off
     assert tq_max > 10.0 * HOVER_AUTHORITY_NM
     assert np.degrees(ang[t > 6.0].max()) > 20.0  # and still far from level after 6 s
+
+
+def _recovery(extra, duration_s=15.0):
+    """The issue's figures against the controller's own q_d: when the attitude error first
+    comes below 0.01 rad, and its largest value after that [deg]."""
+    r = run_closed_loop(load_config("config/default.yaml", extra), duration_s=duration_s)
+    a = r.record.array
+    t, q, qd = a("t"), a("q"), a("q_d")
+    err = 2.0 * np.arccos(np.clip(np.abs(np.sum(q * qd, axis=1)) / np.linalg.norm(qd, axis=1), 0.0, 1.0))
+    k = np.nonzero(err < 0.01)[0][0]
+    return float(t[k]), float(np.degrees(err[k:].max())), float(np.linalg.norm(a("e_pos")[-1]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mixer", ["priority", "clip"])
+def test_D18_half_authority_recovers_from_60_30_without_a_second_flip(mixer):
+    """Default preset, nothing else set: within 0.01 rad by 3 s, never again above 10 deg.
+    (Without D18 the position loop's tilt reverses at the clamp and the vehicle flips again.)"""
+    t_ok, after_deg, e_end = _recovery(START + [f"sim.mixer={mixer}"])
+    assert t_ok < 3.0 and after_deg < 10.0 and e_end < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mixer", ["priority", "clip"])
+def test_D18_half_authority_rights_itself_from_178_deg_and_stays(mixer):
+    t_ok, after_deg, e_end = _recovery(["vehicle=half_authority_3kg", "trajectory.type=hover",
+                                        "trajectory.center_ned_m=[0, 0, -50]", "sim.initial.pos_ned_m=[0, 0, -50]",
+                                        "sim.initial.rpy_deg=[178, 0, 0]", f"sim.mixer={mixer}"])
+    assert t_ok < 3.0 and after_deg < 10.0 and e_end < 0.5
+
+
+@pytest.mark.slow
+def test_D18_off_the_half_authority_178_deg_recovery_flips_again():
+    """The same flight with D18 off: the recovery converges, then the attitude error grows
+    past 90 degrees (the tilt reversal at the clamp), the case D18 is for."""
+    _, after_deg, _ = _recovery(["vehicle=half_authority_3kg", "trajectory.type=hover",
+                                 "trajectory.center_ned_m=[0, 0, -50]", "sim.initial.pos_ned_m=[0, 0, -50]",
+                                 "sim.initial.rpy_deg=[178, 0, 0]", "position.approach_speed_m_s=null"])
+    assert after_deg > 90.0
