@@ -37,6 +37,7 @@ import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
@@ -495,6 +496,8 @@ def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duratio
     presets = presets or {}
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
     fleet = [(None, ())] if not vehicles else [(v, (f"vehicle={v}",)) for v in vehicles]
+    if vehicles:  # the file's presets were tuned on its base vehicle: on the zoo, the base (gains: auto)
+        sset = dataclasses.replace(sset, presets={})
     tasks = [Task(sc.name if v is None else f"{sc.name} [{v}]", c, str(presets.get(c, sset.preset_of(c))),
                   (*sc.overrides, *vo, *extra), duration_s or sc.duration_s, sc.judge_after_s, th)
              for v, vo in fleet for sc in sset.scenarios if only is None or sc.name in only for c in controllers]
