@@ -44,9 +44,10 @@ def plant_vehicle(cfg: Config):
                    inertia_kg_m2=tuple(j * sim.plant_inertia_scale for j in v.inertia_kg_m2))
 
 
-def make_plant(cfg: Config) -> Plant:
+def make_plant(cfg: Config, reference: bool = False) -> Plant:
+    """The plant of ``cfg``; ``reference``: integrated by the unfused reference integrator."""
     return Plant(PlantParams.build(plant_vehicle(cfg), cfg.sim, cfg.gravity_m_s2), initial_x(cfg),
-                 cfg.sim.ground, cfg.sim.ground_down_m)
+                 cfg.sim.ground, cfg.sim.ground_down_m, reference=reference)
 
 
 _AXES = {"roll": 0, "pitch": 1, "yaw": 2}
@@ -154,6 +155,23 @@ class Sensor:
         return self.buffer[0]
 
 
+def _unsaturated_speeds(cols, lo: float, hi: float, thrust_n, torque_frd_nm) -> list | None:
+    """``Mixer.allocate``'s first case on floats: the rotor speeds [rad/s] when w^2 = A^-1
+    [F, tau] is within the limits, None when it is not (then ``Mixer.allocate`` desaturates).
+    The same operations in the same order as ``Mixer.allocate``, so the same speeds to the
+    last bit; ``cols``: the columns of A^-1 (``Mixer.A_inv.T``)."""
+    (f0, f1, f2, f3), (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = cols
+    t0, t1, t2 = torque_frd_nm.tolist() if type(torque_frd_nm) is np.ndarray else torque_frd_nm
+    F = float(thrust_n)
+    w0 = F * f0 + (t0 * x0 + t1 * y0) + t2 * z0
+    w1 = F * f1 + (t0 * x1 + t1 * y1) + t2 * z1
+    w2 = F * f2 + (t0 * x2 + t1 * y2) + t2 * z2
+    w3 = F * f3 + (t0 * x3 + t1 * y3) + t2 * z3
+    if lo <= w0 <= hi and lo <= w1 <= hi and lo <= w2 <= hi and lo <= w3 <= hi:
+        return [math.sqrt(w0), math.sqrt(w1), math.sqrt(w2), math.sqrt(w3)]
+    return None
+
+
 @dataclass
 class Record:
     """One row per control step (the CSV of ``simulate --out``): column name -> a sequence
@@ -191,22 +209,25 @@ def settle_times(cfg: Config, duration_s: float) -> tuple[float, float]:
 
 
 def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = None,
-                    progress=None) -> RunResult:
+                    progress=None, reference: bool = False) -> RunResult:
     """Fly ``controller`` (default: the paper's cascade) on the plant for ``duration_s``.
     ``progress(phase, t_s, pos_err_m)``, if given, is called every simulated second (it
     decides itself whether to print).
 
     The controller runs at ``controller.rate_hz``; between control steps its torque and thrust
     are held (through the mixer and motor lag when ``sim.motors`` is on). Stops early on NaN.
+    ``reference``: the plant integrated by ``rk4_step_reference`` (the same numbers, slower).
     """
     if controller is None:
         from offboard.control.cascade import Cascade
         controller = Cascade(cfg)
     duration = cfg.sim.duration_s if duration_s is None else duration_s
-    plant = make_plant(cfg)
+    plant = make_plant(cfg, reference)
     traj = make_trajectory(cfg.trajectory)
     sensor = Sensor(cfg.sim, np.random.default_rng(cfg.sim.seed))
     mixer = Mixer(cfg.vehicle, cfg.sim.mixer) if cfg.sim.motors else None
+    if mixer is not None:
+        mix_cols, w2_lo, w2_hi = tuple(map(tuple, mixer.A_inv.T.tolist())), mixer.lo, mixer.hi
     dt_phys = 1.0 / cfg.sim.physics_rate_hz
     n_sub = max(1, int(round(cfg.sim.physics_rate_hz / cfg.controller.rate_hz)))
     dt_ctrl = n_sub * dt_phys
@@ -253,9 +274,14 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
         if not (out.valid and isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2])):
             nan = True
         if mixer is not None:
-            alloc = mixer.allocate(out.thrust_n, out.torque_frd_nm)
-            plant.set_input(np.sqrt(alloc.rotor_speed_sq))
-            sat = alloc.saturated
+            alloc = None if reference else _unsaturated_speeds(mix_cols, w2_lo, w2_hi, out.thrust_n,
+                                                               out.torque_frd_nm)
+            if alloc is None:
+                alloc = mixer.allocate(out.thrust_n, out.torque_frd_nm)
+                plant.set_input(np.sqrt(alloc.rotor_speed_sq))
+                sat = alloc.saturated
+            else:
+                plant.set_input(alloc)
         else:
             tq = out.torque_frd_nm
             plant.set_input((out.thrust_n, *(tq.tolist() if type(tq) is np.ndarray else tq)))
