@@ -249,6 +249,7 @@ class Task:
     thresholds: tuple[float, float, float, float, float]  # divergence_m, attitude_deg, crash, reach_pos, reach_att
     trace_points: int = 600
     run: int = 0  # Monte Carlo index
+    reference: bool = False  # the plant on the reference integrator (slower, the same figures)
 
 
 def _stay_within(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
@@ -267,7 +268,7 @@ def run_task(task: Task) -> dict:
     cfg = load_config(task.base, list(task.overrides))
     ctrl = limited_controller(task.controller, cfg)
     t0 = time.perf_counter()
-    res = run_closed_loop(cfg, ctrl, duration_s=task.duration_s)
+    res = run_closed_loop(cfg, ctrl, duration_s=task.duration_s, reference=task.reference)
     wall = time.perf_counter() - t0
     a = res.record.array
     t = a("t")
