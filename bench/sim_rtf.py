@@ -1,7 +1,7 @@
 """Simulator real-time factor: simulated seconds per wall second, fast paths against the
 reference integrator measured in the same run.
 
-    python bench/sim_rtf.py [--repeats 3] [--duration 60] [--draws 1024] [--baselines]
+    python bench/sim_rtf.py [--repeats 3] [--duration 60] [--draws 1024] [--flights 128] [--baselines]
 
 Each row is a median of ``--repeats`` runs of the fast path and of the reference path
 (``Plant(reference=True)``: ``derivative`` at the four RK4 stages, and the mixer's
@@ -12,10 +12,13 @@ with a held hover input (motors off, then rotors with lag), the closed loop of
 ``--draws`` plants of ``default.yaml`` physics at 1 kHz for a tenth of the duration, split
 over 2 processes) against reference plants flown one by one on the same 2 processes, as
 aggregate simulated seconds per wall second; and 4 closed-loop flights of ``default.yaml``
-(half the duration each) on 2 processes, as ``compare --monte-carlo`` runs them. With the
-motors off the plant was fused before the reference path was kept apart, so for the
-``paper.yaml`` rows the former code's speed is the fast column, not the reference one. The load average (``uptime``) is printed before and after: the
-figures of a loaded machine are lower, their ratios much less so.
+(half the duration each) on 2 processes, one by one as ``compare --monte-carlo`` flies fewer
+than 64 flights per worker, and ``--flights`` flights (a tenth of the duration each) with
+their plants batched (``run_closed_loop_batch``, half on each process) as it flies more,
+both against the reference flights on 2 processes. With the motors off the plant was fused
+before the reference path was kept apart, so for the ``paper.yaml`` rows the former code's
+speed is the fast column, not the reference one. The load average (``uptime``) is printed
+before and after: the figures of a loaded machine are lower, their ratios much less so.
 """
 
 from __future__ import annotations
@@ -120,6 +123,13 @@ def closed_loop_on_two(flights: int, duration_s: float, reference: bool) -> floa
     return flights * duration_s / wall
 
 
+def _closed_loop_batch_task(flights: int, duration_s: float) -> None:
+    from sim_bridge.closed_loop import run_closed_loop_batch
+
+    cfgs = [load_config(DEFAULT, [f"sim.plant_mass_scale={1.0 + 0.1 * (j % 5 - 2) / 2:.3f}"]) for j in range(flights)]
+    run_closed_loop_batch(cfgs, None, duration_s)
+
+
 def load() -> str:
     return "load average %.2f %.2f %.2f" % os.getloadavg()
 
@@ -129,6 +139,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run (default: %(default)s)")
     ap.add_argument("--draws", type=int, default=1024, help="plants of the batch row (default: %(default)s)")
+    ap.add_argument("--flights", type=int, default=128, help="flights of the batched closed-loop row (default: %(default)s)")
     ap.add_argument("--baselines", action="store_true", help="also the default preset with each baseline")
     args = ap.parse_args()
     d = args.duration
@@ -169,6 +180,11 @@ def main() -> None:
         fast.append(closed_loop_on_two(4, d / 2, False))
         ref.append(closed_loop_on_two(4, d / 2, True))
     row("closed loop default.yaml, 4 flights", fast, ref)
+    fast, ref = [], []
+    for _ in range(args.repeats):
+        fast.append(on_two(_closed_loop_batch_task, args.flights, d / 10))
+        ref.append(closed_loop_on_two(4, d / 10, True))
+    row(f"closed loop default.yaml batched, {args.flights} flights", fast, ref)
     print(f"  ({load()})")
 
 

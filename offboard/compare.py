@@ -260,16 +260,20 @@ def _stay_within(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
     return None if last == len(t) - 1 else float(t[last + 1])
 
 
-def run_task(task: Task) -> dict:
+def run_task(task: Task, flown: tuple | None = None) -> dict:
     """Fly one controller on one scenario; figures as in the module docstring, plus a
-    down-sampled error trace for the overlay plots."""
+    down-sampled error trace for the overlay plots. ``flown``: (RunResult, wall_s) of the
+    flight when it was flown already (``run_tasks_batch``)."""
     from sim_bridge.closed_loop import run_closed_loop
 
     cfg = load_config(task.base, list(task.overrides))
-    ctrl = limited_controller(task.controller, cfg)
-    t0 = time.perf_counter()
-    res = run_closed_loop(cfg, ctrl, duration_s=task.duration_s, reference=task.reference)
-    wall = time.perf_counter() - t0
+    if flown is None:
+        ctrl = limited_controller(task.controller, cfg)
+        t0 = time.perf_counter()
+        res = run_closed_loop(cfg, ctrl, duration_s=task.duration_s, reference=task.reference)
+        wall = time.perf_counter() - t0
+    else:
+        res, wall = flown
     a = res.record.array
     t = a("t")
     att_mode = cfg.sim.attitude_reference.enabled
@@ -586,6 +590,34 @@ class MonteCarloSpec:
     success_rmse_m: float = 0.1
 
 
+BATCH_MIN_FLIGHTS = 64  # per worker; fewer are flown one by one (numpy's overhead per step would cost more)
+
+
+def run_tasks_batch(tasks: Sequence[Task]) -> list[dict]:
+    """``[run_task(t) for t in tasks]`` with the plants of all the flights stepped together
+    (``run_closed_loop_batch``): the same rows (``wall_s``: the batch's wall time per flight).
+    The tasks must share the rates and the duration (a Monte Carlo's do)."""
+    from sim_bridge.closed_loop import run_closed_loop_batch
+
+    cfgs = [load_config(t.base, list(t.overrides)) for t in tasks]
+    ctrls = [limited_controller(t.controller, c) for t, c in zip(tasks, cfgs)]
+    t0 = time.perf_counter()
+    res = run_closed_loop_batch(cfgs, ctrls, tasks[0].duration_s)
+    wall = (time.perf_counter() - t0) / len(tasks)
+    return [run_task(t, (r, wall)) for t, r in zip(tasks, res)]
+
+
+def _monte_carlo_rows(tasks: list, jobs: int, progress: Callable | None) -> list[dict]:
+    """The rows of the tasks: in ``jobs`` batches (``run_tasks_batch``) when each has at
+    least BATCH_MIN_FLIGHTS flights, else one task at a time."""
+    if len(tasks) < max(jobs, 1) * BATCH_MIN_FLIGHTS or any(t.reference for t in tasks):
+        return _pool_map(run_task, tasks, jobs, progress)
+    k = -(-len(tasks) // jobs)
+    chunks = [tasks[i:i + k] for i in range(0, len(tasks), k)]
+    done = progress and (lambda n, _: progress(min(n * k, len(tasks)), len(tasks)))
+    return [row for rows in _pool_map(run_tasks_batch, chunks, jobs, done) for row in rows]
+
+
 def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLLERS, scenario: str = "paper",
                 duration_s: float | None = 30.0, seed: int = 0, jobs: int | None = None,
                 progress: Callable | None = None, spec: MonteCarloSpec = MonteCarloSpec()) -> dict:
@@ -618,7 +650,7 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
         for c in controllers:
             tasks.append(Task(scenario, c, str(sset.base), ov, duration_s or sc.duration_s, sc.judge_after_s, th,
                               trace_points=1, run=k))
-    rows = _pool_map(run_task, tasks, jobs or min(2, os.cpu_count() or 1), progress)
+    rows = _monte_carlo_rows(tasks, jobs or min(2, os.cpu_count() or 1), progress)
     for r in rows:
         r.pop("trace", None)
     stats = {}

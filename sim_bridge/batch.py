@@ -190,3 +190,44 @@ class BatchPlant:
         up = below & lifting
         xn[5] = np.where(up, np.minimum(xn[5], 0.0), xn[5])
         self.on_ground = rest
+
+    def column(self, j: int) -> "PlantColumn":
+        """Plant j as the closed loop sees a ``Plant`` (stepped by the batch, not by itself)."""
+        return PlantColumn(self, j)
+
+
+class PlantColumn:
+    """One plant of a ``BatchPlant`` with ``Plant``'s reading interface: ``x`` (a list),
+    ``t``, ``on_ground``, ``ground_contacts``, ``set_input``, ``truth``."""
+
+    reference = False
+
+    def __init__(self, batch: BatchPlant, j: int):
+        self.batch, self.j = batch, j
+
+    @property
+    def x(self) -> list:
+        return self.batch.x[:, self.j].tolist()
+
+    @property
+    def t(self) -> float:
+        return self.batch.t
+
+    @property
+    def on_ground(self) -> bool:
+        return bool(self.batch.on_ground[self.j])
+
+    @property
+    def ground_contacts(self) -> int:
+        return int(self.batch.ground_contacts[self.j])
+
+    def set_input(self, u) -> None:
+        self.batch.u[:, self.j] = u
+
+    def truth(self):
+        from sim_bridge.dynamics import Plant
+
+        b, j = self.batch, self.j
+        plant = Plant(b.params[j], self.x, bool(b.ground[j]), float(b.ground_down_m[j]))
+        plant.t, plant.u, plant.on_ground = b.t, b.u[:, j].tolist(), self.on_ground
+        return plant.truth()

@@ -218,11 +218,63 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     are held (through the mixer and motor lag when ``sim.motors`` is on). Stops early on NaN.
     ``reference``: the plant integrated by ``rk4_step_reference`` (the same numbers, slower).
     """
+    plant = make_plant(cfg, reference)
+    flight = _flight(cfg, controller, duration_s, progress, plant)
+    step = plant.step
+    try:
+        while True:
+            n_sub, dt_phys = next(flight)
+            for _ in range(n_sub):
+                step(dt_phys)
+    except StopIteration as done:
+        return done.value
+
+
+def run_closed_loop_batch(cfgs, controllers=None, duration_s: float | None = None) -> list[RunResult]:
+    """``run_closed_loop`` of every config at once: each flight's controller, sensor and
+    record in Python as there, the plants stepped together by one ``BatchPlant`` (numpy over
+    the flights). The same RunResults as ``run_closed_loop`` one by one, to the last bit
+    (tests/test_fast_sim.py). ``controllers``: one per config, or None (the cascade each).
+    The flights must share the physics and control rates and the duration, and what
+    ``BatchPlant`` needs shared (the motor model, the variations' frequencies)."""
+    from sim_bridge.batch import BatchPlant
+
+    cfgs = list(cfgs)
+    controllers = [None] * len(cfgs) if controllers is None else list(controllers)
+    if len(controllers) != len(cfgs):
+        raise ValueError("run_closed_loop_batch: one controller per config")
+    rates = {(c.sim.physics_rate_hz, c.controller.rate_hz, c.sim.duration_s if duration_s is None else duration_s)
+             for c in cfgs}
+    if len(rates) != 1:
+        raise ValueError("run_closed_loop_batch: the flights must share the physics and control rates and the duration")
+    batch = BatchPlant([PlantParams.build(plant_vehicle(c), c.sim, c.gravity_m_s2) for c in cfgs],
+                       [initial_x(c) for c in cfgs], [c.sim.ground for c in cfgs], [c.sim.ground_down_m for c in cfgs])
+    flights = {j: _flight(c, ctrl, duration_s, None, batch.column(j)) for j, (c, ctrl) in enumerate(zip(cfgs, controllers))}
+    results: list = [None] * len(cfgs)
+    with np.errstate(all="ignore"):  # a diverged flight's plant goes on stepping, unread
+        while flights:
+            sub = None
+            for j, fl in list(flights.items()):
+                try:
+                    sub = next(fl)
+                except StopIteration as done:
+                    results[j] = done.value
+                    del flights[j]
+            if flights and sub is not None:
+                for _ in range(sub[0]):
+                    batch.step(sub[1])
+    return results
+
+
+def _flight(cfg: Config, controller, duration_s: float | None, progress, plant):
+    """``run_closed_loop`` as a generator: after each control step it yields (n_sub, dt_phys),
+    the physics steps the caller makes ``plant`` take, and it returns the RunResult. ``plant``:
+    a ``Plant``, or a column of a ``BatchPlant`` (``run_closed_loop_batch``)."""
     if controller is None:
         from offboard.control.cascade import Cascade
         controller = Cascade(cfg)
     duration = cfg.sim.duration_s if duration_s is None else duration_s
-    plant = make_plant(cfg, reference)
+    reference = getattr(plant, "reference", False)
     traj = make_trajectory(cfg.trajectory)
     sensor = Sensor(cfg.sim, np.random.default_rng(cfg.sim.seed))
     mixer = Mixer(cfg.vehicle, cfg.sim.mixer) if cfg.sim.motors else None
@@ -253,7 +305,6 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
     array = np.array
     measure = sensor.measure_arrays
     update = getattr(controller, "update", None)
-    step = plant.step
     every = max(1, int(round(1.0 / dt_ctrl)))
     for k in range(steps + 1):
         # the truth of the plant (what Plant.truth() holds), without building a Truth
@@ -299,8 +350,7 @@ def run_closed_loop(cfg: Config, controller=None, duration_s: float | None = Non
             break
         if progress is not None and k % every == 0:
             progress("simulate", t, float(np.linalg.norm(pos - ref.pos_ned_m)))
-        for _ in range(n_sub):
-            step(dt_phys)
+        yield n_sub, dt_phys
         if not all(map(isfinite, plant.x)):
             nan = True
             break

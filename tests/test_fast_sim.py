@@ -137,23 +137,50 @@ def _without_wall(row: dict) -> dict:
     return {k: v for k, v in row.items() if k != "wall_s"}
 
 
-def test_monte_carlo_figures_fast_equal_reference(monkeypatch):
-    """``compare --monte-carlo`` (which ``tune`` shares through ``run_task``) gives the same
-    figures, RMSE percentiles and success rates included, with the fast simulator as with the
-    reference integrator."""
+def test_monte_carlo_figures_fast_and_batched_equal_reference(monkeypatch):
+    """``compare --monte-carlo`` (``tune`` shares ``run_task``) gives the same figures, RMSE
+    percentiles and success rates included, one flight at a time on the fast simulator, with
+    the plants batched (``run_tasks_batch``), and on the reference integrator."""
     import dataclasses
 
     import offboard.compare as cmp
 
     sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
     args = (sset, 2, ["abc_aftsmc", "geometric"], "paper")
-    fast = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
+    fast = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)  # 4 flights: below the batch size
+    monkeypatch.setattr(cmp, "BATCH_MIN_FLIGHTS", 1)
+    batched = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
+    monkeypatch.setattr(cmp, "BATCH_MIN_FLIGHTS", 10**9)
     plain = cmp.run_task
     monkeypatch.setattr(cmp, "run_task", lambda task: plain(dataclasses.replace(task, reference=True)))
     ref = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
-    assert fast["stats"] == ref["stats"]
-    assert [_without_wall(r) for r in fast["rows"]] == [_without_wall(r) for r in ref["rows"]]
+    assert fast["stats"] == batched["stats"] == ref["stats"]
+    rows = [[_without_wall(r) for r in mc["rows"]] for mc in (fast, batched, ref)]
+    assert rows[0] == rows[1] == rows[2]
     assert all(r["pos_rmse_settled_m"] is not None for r in fast["rows"])
+
+
+def test_closed_loop_batch_equals_single_flights():
+    """``run_closed_loop_batch``: every record column, the figures and the final truth of
+    each flight as ``run_closed_loop`` gives them (different masses, disturbances, sensor
+    noise seeds, start heights, and two controllers)."""
+    from offboard.compare import make_controller
+    from sim_bridge.closed_loop import run_closed_loop_batch
+
+    cfgs = [load_config(ROOT / "config" / "default.yaml", [
+        f"sim.plant_mass_scale={1.0 + 0.1 * j}", f"sim.force_disturbance_ned_n=[{0.3 * j}, 0.0, 0.0]",
+        "sim.noise_pos_m=0.01", f"sim.seed={j}", f"sim.initial.pos_ned_m=[0.0, 0.0, {-2.0 * (j % 2)}]"])
+        for j in range(4)]
+    names = ["abc_aftsmc", "geometric", "abc_aftsmc", "geometric"]
+    batch = run_closed_loop_batch(cfgs, [make_controller(n, c) for n, c in zip(names, cfgs)], 3.0)
+    for c, n, b in zip(cfgs, names, batch):
+        one = run_closed_loop(c, make_controller(n, c), duration_s=3.0)
+        assert one.steps == b.steps > 700
+        for key in one.record.columns:
+            assert np.array_equal(np.asarray(one.record.columns[key]), np.asarray(b.record.columns[key])), key
+        assert one.figures == b.figures
+        assert one.truth.t_s == b.truth.t_s and np.array_equal(one.truth.pos_ned_m, b.truth.pos_ned_m)
+        assert np.array_equal(one.truth.wrench, b.truth.wrench) and one.truth.on_ground == b.truth.on_ground
 
 
 @pytest.mark.parametrize("scenario", ["rotor_saturation", "wind_gusts", "mass_inertia_130"])
