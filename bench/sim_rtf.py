@@ -2,6 +2,7 @@
 reference integrator measured in the same run.
 
     python bench/sim_rtf.py [--repeats 3] [--duration 60] [--draws 1024] [--flights 128] [--baselines]
+    python bench/sim_rtf.py --batch-sizes 32,64,128 --duration 3
 
 Each row is a median of ``--repeats`` runs of the fast path and of the reference path
 (``Plant(reference=True)``: ``derivative`` at the four RK4 stages, and the mixer's
@@ -130,6 +131,24 @@ def _closed_loop_batch_task(flights: int, duration_s: float) -> None:
     run_closed_loop_batch(cfgs, None, duration_s)
 
 
+def batch_sizes(sizes: list[int], duration_s: float) -> None:
+    """Batched closed loops against the same flights one by one, in this process."""
+    from sim_bridge.closed_loop import run_closed_loop_batch
+
+    print(f"closed loop default.yaml, {duration_s:g} s flights, batched against one by one, one process")
+    for n in sizes:
+        cfgs = [load_config(DEFAULT, [f"sim.plant_mass_scale={1.0 + 0.1 * (j % 5 - 2) / 2:.3f}"]) for j in range(n)]
+        t0 = time.perf_counter()
+        run_closed_loop_batch(cfgs, None, duration_s)
+        wb = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for c in cfgs:
+            run_closed_loop(c, duration_s=duration_s)
+        ws = time.perf_counter() - t0
+        print(f"  {n:4d} flights: batched x{n * duration_s / wb:.1f}, one by one x{n * duration_s / ws:.1f},"
+              f" ratio {ws / wb:.2f}; {load()}", flush=True)
+
+
 def load() -> str:
     return "load average %.2f %.2f %.2f" % os.getloadavg()
 
@@ -140,9 +159,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds per run (default: %(default)s)")
     ap.add_argument("--draws", type=int, default=1024, help="plants of the batch row (default: %(default)s)")
     ap.add_argument("--flights", type=int, default=128, help="flights of the batched closed-loop row (default: %(default)s)")
+    ap.add_argument("--batch-sizes", help="only: batched closed loops against one by one at these sizes (e.g. 32,64,128)")
     ap.add_argument("--baselines", action="store_true", help="also the default preset with each baseline")
     args = ap.parse_args()
     d = args.duration
+    if args.batch_sizes:
+        batch_sizes([int(n) for n in args.batch_sizes.split(",")], d)
+        return
     p100 = ["controller.rate_hz=100"]
     rows = [
         ("physics alone, 1 kHz, motors off", lambda r: physics_only(PAPER, [], d, r)),
