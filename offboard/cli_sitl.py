@@ -151,7 +151,7 @@ class BundledPhysics:
         from offboard import sitl as S
         from sim_bridge.ardupilot_json import PARM_HEADER, firmware_params, format_parm
 
-        parm = self.out / "ardupilot-physics.parm"
+        parm = (self.out / "ardupilot-physics.parm").resolve()  # the firmware runs in its own folder
         if cfg.vehicle.frame not in ("quad_x", "quad_plus"):
             raise ValueError(f"--physics bundled: vehicle.frame {cfg.vehicle.frame} has no ArduPilot layout here")
         parm.write_text(format_parm(firmware_params(cfg.vehicle, cfg.gravity_m_s2),

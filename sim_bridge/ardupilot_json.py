@@ -330,6 +330,9 @@ RATE_BW_YAW_RAD_S = 1.0  # yaw: ~30 times less torque authority per unit inertia
 ANGLE_P_RP = 4.0  # [1/s], below a quarter of the rate loop's crossover
 ANGLE_P_YAW = 0.25
 ACCEL_USE = 0.5  # share of the torque authority left at hover that the shaping may command
+# COMPASS_DEC [rad] at the SITL's home (offboard.sitl.ARDUPILOT_HOME, ArduPilot's CMAC field), the
+# value COMPASS_AUTODEC takes from the firmware's own table (AP_Declination) at the first GPS fix.
+SITL_HOME_DECLINATION_RAD = 0.2233572
 
 
 def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
@@ -358,7 +361,17 @@ def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
 
     Accelerations (ATC_ACCEL_*_MAX, centi-degrees/s^2): ``ACCEL_USE`` of the acceleration
     the rotors can give at hover, where a rotor has ``min(t_hover, 1 - t_hover)`` of
-    headroom, i.e. u up to twice that."""
+    headroom, i.e. u up to twice that.
+
+    Declination. A fresh SITL (no eeprom.bin) has COMPASS_DEC 0 and EKF3 aligns its yaw to the
+    compass (``NavEKF3_core::setYawFromMag``, ``AP_NavEKF3_MagFusion.cpp``) about 5 s after
+    start, before the GPS fix that sets the declination: the heading starts one declination
+    (12.8 deg) off. The ground heading fusion of EK3_MAG_CAL 3 takes that out over minutes
+    (still 2.2 deg at take-off), and the in-flight yaw alignment at 2.5 m
+    (``controlMagYawReset``, EKF3_MAG_FINAL_RESET_ALT) then moves the estimate by what is left
+    in one step. COMPASS_DEC at the home, as a vehicle that had a GPS fix there before would
+    have saved it, makes the first alignment right (COMPASS_AUTODEC still sets it at the fix).
+    Elsewhere than at the SITL's home this entry is no worse than the default 0."""
     L, b, c = v.arm_length_m, v.rotor_thrust_coeff, v.rotor_drag_coeff
     w_max = v.rotor_speed_max_rad_s
     s0, s1 = SPIN_MIN, SPIN_MAX
@@ -396,6 +409,7 @@ def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
         # SITL's physics frame rate (default 1200 Hz): one frame per main-loop cycle
         # (SCHED_LOOP_RATE 400) is a third of the packets for the same control.
         "SIM_RATE_HZ": SIM_RATE_HZ,
+        "COMPASS_DEC": SITL_HOME_DECLINATION_RAD,
     }
 
 

@@ -11,6 +11,7 @@ import re
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,6 +184,33 @@ def test_rate_p_from_torque_authority():
     tau_max = float(-(y * v.arm_length_m) @ (roll_factor * f_span))
     assert tau_max == pytest.approx(25.44, abs=0.01)
     assert p["ATC_RAT_RLL_P"] * tau_max / v.inertia_kg_m2[0] == pytest.approx(J.RATE_BW_RP_RAD_S, rel=1e-3)
+
+
+def test_declination_of_the_sitl_home_is_preset():
+    """EKF3 aligns its yaw to the compass before the GPS fix that sets COMPASS_DEC: with the
+    fresh SITL's 0 its heading started 12.8 deg off, and the in-flight yaw alignment at 2.5 m
+    then moved it by the 1.2 deg still left (the attitude error peak of a default-preset
+    flight, 0.0115 > 0.01). The value is the one COMPASS_AUTODEC set at the SITL's home in a
+    flight's dataflash log (PARM COMPASS_DEC 0.2233572), i.e. AP_Declination's at that place."""
+    from offboard.sitl import ARDUPILOT_HOME
+
+    assert ARDUPILOT_HOME.startswith("-35.363261,149.165230,")
+    for config in ("default.yaml", "x500.yaml"):
+        cfg = load_config(REPO / "config" / config, [])
+        assert J.firmware_params(cfg.vehicle, cfg.gravity_m_s2)["COMPASS_DEC"] == pytest.approx(0.2233572, abs=1e-7)
+
+
+def test_demo_parm_path_is_absolute(tmp_path, monkeypatch):
+    """The firmware runs in its own folder: a relative --out must still name its .parm file."""
+    from offboard.cli_sitl import BundledPhysics
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rel").mkdir()
+    phys = BundledPhysics("config/default.yaml", [], Path("rel"), lambda s: None)
+    sc = phys.sitl_config(tmp_path / "arducopter", CFG)
+    parm = sc.extra_defaults[0]
+    assert parm.is_absolute() and parm.is_file() and parm == tmp_path / "rel" / "ardupilot-physics.parm"
+    assert "COMPASS_DEC      0.223357" in parm.read_text()
 
 
 @pytest.mark.parametrize("config, parm", [("default.yaml", "paper_3kg.parm"), ("x500.yaml", "x500.parm")])
