@@ -11,6 +11,7 @@ own (``offboard.procs``), so a Ctrl-C reaches the controller only: it lands the 
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import signal
@@ -332,6 +333,11 @@ def cmd_demo(args) -> int:
 
     out = out_dir(args.out)
 
+    speedup = getattr(args, "speedup", 1.0)
+    if not (math.isfinite(speedup) and speedup > 0.0):
+        raise _usage(f"--speedup {speedup:g}: must be > 0")
+    if speedup != 1.0 and args.autopilot != "ardupilot-sitl":
+        raise _usage("--speedup: only with --autopilot ardupilot-sitl")
     if args.autopilot == "ardupilot-sitl":  # the real firmware instead of the bundled vehicle
         from offboard.cli_sitl import cmd_demo_sitl
 
@@ -452,6 +458,10 @@ def add_subcommands(sub) -> None:
                    help="--autopilot ardupilot-sitl only: the firmware's own built-in quad (sitl, default), or the "
                         "bundled model of --config behind the firmware over its JSON interface (bundled; "
                         "config/ardupilot-json.yaml unless --config; docs/ardupilot-physics.md)")
+    d.add_argument("--speedup", type=float, default=1.0, metavar="K",
+                   help="--autopilot ardupilot-sitl only: the firmware's --speedup (lockstep: as fast as it and the "
+                        "physics can, at most K times real time); the loop's ticks then follow the vehicle's "
+                        "time (controller.clock=vehicle; default: %(default)g)")
     d.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink library (default: %(default)s)")
     d.add_argument("--out", default="out/demo", help="folder for logs and plots (default: %(default)s)")
     d.add_argument("--key-file", default=None, metavar="PATH",

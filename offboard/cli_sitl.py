@@ -62,11 +62,14 @@ def cmd_demo_sitl(args) -> int:
     except S.SitlNotFound as exc:
         raise _usage(str(exc)) from None
     bundled = getattr(args, "physics", "sitl") == "bundled"
+    speedup = float(getattr(args, "speedup", 1.0))  # checked by cmd_demo
     config = args.config or (BUNDLED_CONFIG if bundled else SITL_CONFIG)
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={SITL_DEMO_RATE_HZ[args.output]:g}"]
     if bundled:  # ArduCopter linearises its throttle (MOT_THST_EXPO): thrust is linear in it, anchored
         # at the hover throttle it reports (and learns); the model's own curve stays the physics'
         overrides += list(BUNDLED_CONTROLLER_OVERRIDES)
+    if bundled or speedup != 1.0:  # ticks at rate_hz of the firmware's time, whatever its speed (offboard.pacing)
+        overrides.append("controller.clock=vehicle")
     overrides += args.overrides + zenoh_overrides(args.zenoh)
     fcfg = _load(config, overrides)
     _check_bus(fcfg, args.backend)
@@ -80,11 +83,11 @@ def cmd_demo_sitl(args) -> int:
     physics = BundledPhysics(config, args.overrides, out, log) if bundled else None
     if physics is not None:
         try:
-            sitl_cfg = physics.sitl_config(found.path, fcfg.base)
+            sitl_cfg = physics.sitl_config(found.path, fcfg.base, speedup)
         except ValueError as exc:
             raise _usage(str(exc)) from None
     else:
-        sitl_cfg = S.ArduPilotSitlConfig(found.path)
+        sitl_cfg = S.ArduPilotSitlConfig(found.path, speedup=speedup)
     sitl = S.ArduPilotSitl(sitl_cfg)
     try:
         try:
@@ -147,7 +150,7 @@ class BundledPhysics:
         self.proc = None
         self.log_dir = out / "physics"
 
-    def sitl_config(self, binary: Path, cfg):
+    def sitl_config(self, binary: Path, cfg, speedup: float = 1.0):
         from offboard import sitl as S
         from sim_bridge.ardupilot_json import PARM_HEADER, firmware_params, format_parm
 
@@ -156,7 +159,8 @@ class BundledPhysics:
             raise ValueError(f"--physics bundled: vehicle.frame {cfg.vehicle.frame} has no ArduPilot layout here")
         parm.write_text(format_parm(firmware_params(cfg.vehicle, cfg.gravity_m_s2),
                                     PARM_HEADER.format(name=cfg.vehicle.name, config=self.config)))
-        return S.ArduPilotSitlConfig(binary, model="JSON:127.0.0.1", extra_defaults=(parm,), start_timeout_s=30.0)
+        return S.ArduPilotSitlConfig(binary, model="JSON:127.0.0.1", extra_defaults=(parm,), start_timeout_s=30.0,
+                                     speedup=speedup)
 
     def start(self, instance: int) -> None:
         import os
@@ -206,9 +210,16 @@ class BundledPhysics:
             fig["physics"] = {"kind": "bundled", "error": str(exc)}
             return
         c = res.columns
+        att_win = None  # the samples of the flight's att_err_max_settled (offboard.flight._figures)
+        if fig.get("att_settle_time_s") is not None and "phase" in c:
+            from offboard.mission import PHASE_CODE, Phase
+
+            fly = (c["phase"] == PHASE_CODE[Phase.FLY]) & c["new_state"].astype(bool)
+            t_fly = c["t"][fly]
+            att_win = fly & (c["t"] >= (t_fly[0] if len(t_fly) else 0.0) + fig["att_settle_time_s"])
         fig["physics"] = {"kind": "bundled", "log": str(self.log_dir / "physics.jsonl"), **end,
                           **truth_figures(truth, c["t_vehicle"], c["t"], c["pos"], c["ref_pos"],
-                                          cfg.sim.settle_time_s)}
+                                          cfg.sim.settle_time_s, c.get("q"), c.get("q_d"), att_win)}
 
 
 def cmd_demo_px4_sitl(args) -> int:

@@ -27,6 +27,7 @@ from offboard.metrics import flight_figures
 from offboard.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.geometry import yaw_of_q
 from offboard.outputs import ENCODERS, command_of, ground_command, idle_command, torque_authority_nm
+from offboard.pacing import PACE_STALL_S, VehiclePacedClock
 from offboard.rt import RealtimeError, policy_name, realtime
 from offboard.rt import require as require_realtime
 from offboard.trajectory import make_trajectory
@@ -446,9 +447,16 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     mode_changes: list[dict] = []
     last_mode: Optional[str] = None
 
+    period_s = 1.0 / cfg.controller.rate_hz
+    # controller.clock vehicle: deadlines on the vehicle's time (offboard.pacing); the rest local
+    pace = VehiclePacedClock(clock, period_s, PACE_STALL_S) if cfg.controller.clock == "vehicle" else None
+
     def sleep(seconds: float) -> None:  # wait on the socket; timestamp what arrives
-        link._wait(seconds)  # noqa: SLF001 - see report: MavlinkLink lacks a public wait
+        wait_s = seconds if pace is None else pace.to_wall_s(seconds)
+        link._wait(wait_s)  # noqa: SLF001 - see report: MavlinkLink lacks a public wait
         feed(link.poll(), clock())
+        if pace is not None and agg.attitude is not None:
+            pace.observe(agg.attitude.t_s, agg.attitude.rx_s)
 
     step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust,
                         carry_reference=cfg.controller.output == "position")
@@ -456,12 +464,11 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     last_progress = -math.inf
     prev_phase = None
     result_code, reason = 1, "loop ended"
-    period_s = 1.0 / cfg.controller.rate_hz
     quiet_gc = QuietGC(min(0.004, 0.3 * period_s))  # no full-collection pauses on deadlines
     with quiet_gc:
         # The grid starts after QuietGC's entry collection (tens of ms in a fresh process),
         # so that set-up is not counted as missed deadlines.
-        sched = Scheduler(period_s, clock, sleep)
+        sched = Scheduler(period_s, clock if pace is None else pace, sleep)
         while True:
             k = sched.wait()
             t_cycle = clock()
@@ -545,7 +552,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             if bus is not None:  # queued for the bus's publisher thread
                 bus.cycle(k, t_cycle - t_start, state, agg.armed, agg.mode, act, out, mission, stats, sched.missed)
             stats.work(clock() - t_cycle)
-            quiet_gc.idle(sched.deadline() - clock())
+            quiet_gc.idle(sched.deadline() - clock() if pace is None else pace.to_wall_s(sched.deadline() - pace()))
             if act.finished:
                 result_code, reason = act.exit_code, act.reason
                 break

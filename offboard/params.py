@@ -143,6 +143,10 @@ class ControllerConfig:
     # the autopilot's rate-loop bandwidth: with output rates/attitude, `gains: auto` keeps the
     # manifold bandwidth below 0.65 of it (PX4's default-tuned rate loop: about 12 rad/s)
     rate_loop_bandwidth_rad_s: float = _f(12.0, gt=0.0)
+    # the loop's ticks: on the local clock ("wall"), or at rate_hz of the vehicle's own time
+    # ("vehicle", offboard.pacing: a simulator running faster or slower than real time is
+    # commanded as often per simulated second)
+    clock: Literal["wall", "vehicle"] = "wall"
 
 
 # --- trajectory ----------------------------------------------------------------------------

@@ -452,13 +452,20 @@ def read_truth_log(path) -> tuple[dict, dict]:
     return {"t": np.array(t), "pos": np.array(pos), "q": np.array(q), "on_ground": np.array(ground)}, figures
 
 
-def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned_m, settle_s: float) -> dict:
+def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned_m, settle_s: float,
+                  est_q=None, q_d=None, att_window=None) -> dict:
     """The truth at the flight's samples (linear interpolation at the vehicle's time stamps,
     which in lockstep are the physics' time): position error of the firmware's estimate
     (``truth_vs_ekf_*``, every sample in the truth's span; ``_settled`` from ``settle_s`` of
     trajectory time), the true tracking error against the reference once settled
     (``truth_pos_rmse_settled_m``, what the flight's own RMSE measures on the estimate), and
-    the largest true tilt in the air."""
+    the largest true tilt in the air.
+
+    With the flight's estimated and desired quaternions ([w, x, y, z] rows) and a boolean
+    ``att_window`` (the samples the flight's ``att_err_max_settled`` is taken over): the
+    largest angle between the firmware's attitude estimate and the truth
+    (``truth_vs_ekf_att_max_deg``) and the attitude error |vec(q_d^-1 q)| on the true
+    attitude (``truth_att_err_max_settled``; the flight's own figure is on the estimate)."""
     import numpy as np
 
     tv = np.asarray(t_vehicle_s, dtype=float)
@@ -477,7 +484,22 @@ def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned
     def rms(x):
         return float(np.sqrt(np.mean(x * x))) if x.size else None
 
+    att = {}
+    if est_q is not None and q_d is not None and att_window is not None:
+        win = ok & np.asarray(att_window, dtype=bool)
+        qe, qd = np.asarray(est_q, dtype=float)[win], np.asarray(q_d, dtype=float)[win]
+        fin = np.isfinite(qe).all(axis=1) & np.isfinite(qd).all(axis=1)
+        qt = np.column_stack([np.interp(tv[win][fin], truth["t"], q[:, i]) for i in range(4)])
+        qt /= np.linalg.norm(qt, axis=1, keepdims=True)
+        qe, qd = qe[fin], qd[fin]
+        if len(qt):
+            dot_est = np.abs(np.sum(qe * qt, axis=1))
+            # |vec(q_d^-1 q)| = sqrt(1 - (q_d . q)^2) for unit quaternions
+            dot_d = np.abs(np.sum(qd * qt, axis=1))
+            att = {"truth_vs_ekf_att_max_deg": float(np.degrees(2.0 * np.arccos(np.clip(dot_est, 0, 1))).max()),
+                   "truth_att_err_max_settled": float(np.sqrt(np.clip(1.0 - dot_d ** 2, 0, 1)).max())}
     return {
+        **att,
         "truth_vs_ekf_rmse_m": rms(err), "truth_vs_ekf_max_m": float(err.max()) if err.size else None,
         "truth_vs_ekf_rmse_settled_m": rms(err[settled]), "truth_vs_ekf_samples": int(err.size),
         "truth_pos_rmse_settled_m": rms(np.linalg.norm(ref[ok][track] - tru[track], axis=1)),

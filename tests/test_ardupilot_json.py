@@ -284,6 +284,27 @@ def test_truth_figures_against_a_hand_computed_case():
     assert f["truth_vs_ekf_rmse_settled_m"] == pytest.approx(0.05)
     assert f["truth_pos_rmse_settled_m"] == pytest.approx(0.1)  # samples at t 3 and 4
     assert f["truth_tilt_max_deg"] == pytest.approx(math.degrees(0.1))
+    assert "truth_att_err_max_settled" not in f  # no attitudes given
+
+
+def test_truth_attitude_figures_against_a_hand_computed_case():
+    """The estimate 1.2 deg of yaw off a level truth, the desired attitude 0.5 deg of yaw off
+    the estimate: the flight sees sin(0.25 deg); the truth is 0.7 deg off q_d."""
+    t = np.linspace(0.0, 10.0, 501)
+    truth = {"t": t, "pos": np.zeros((t.size, 3)), "q": np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1)),
+             "on_ground": np.zeros(t.size, dtype=bool)}
+    tv = np.array([1.0, 2.0, 3.0, 4.0])
+
+    def yaw_q(deg):
+        a = math.radians(deg)
+        return [math.cos(0.5 * a), 0.0, 0.0, math.sin(0.5 * a)]
+
+    est_q = np.array([yaw_q(1.2)] * 4)
+    q_d = np.array([yaw_q(0.7)] * 3 + [yaw_q(-5.0)])  # the last sample outside the window
+    f = J.truth_figures(truth, tv, tv, np.zeros((4, 3)), np.zeros((4, 3)), 0.0, est_q, q_d,
+                        np.array([True, True, True, False]))
+    assert f["truth_vs_ekf_att_max_deg"] == pytest.approx(1.2, abs=1e-9)
+    assert f["truth_att_err_max_settled"] == pytest.approx(math.sin(math.radians(0.35)), rel=1e-9)
 
 
 def test_demo_physics_bundled_needs_the_real_firmware():
