@@ -10,8 +10,3 @@ mission:
   set_guid_options: true           # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust
   hover_throttle_param: true       # MOT_THST_HOVER (learnt in flight by ArduCopter)
 
-acceptance:
-  # EKF3 resets its yaw once in flight, when the vehicle first climbs above 2.5 m ("in-flight
-  # yaw alignment"; the paper trajectory passes 2.5 m at t = 22.5 s): the estimated heading
-  # jumps and the attitude error peaks at 0.011 there, 0.003 or less before and after.
-  att_err_max_settled_max: 0.02
