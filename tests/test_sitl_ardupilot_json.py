@@ -2,8 +2,9 @@
 ardupilot-sitl --physics bundled`` runs the real ArduCopter SITL with the bundled model as its
 JSON physics (sim_bridge.ardupilot_json), flies 20 s from the ground and lands, accepted by
 config/default.yaml's bounds, at SITL --speedup 2 with the loop's ticks on the vehicle's time
-(about 50 s of wall time; 85 s at 1x). Without the binary this test skips (one reason line);
-with CI=true it fails (tests/conftest.py)."""
+(about 70 s of wall time on a loaded 2-core machine, 85 s at 1x; at 4x the loop missed 9 % of
+its deadlines there). Without the binary this test skips (one reason line); with CI=true it
+fails (tests/conftest.py)."""
 
 from __future__ import annotations
 
