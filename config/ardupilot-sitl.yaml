@@ -19,6 +19,9 @@ mission:
 
 acceptance:
   # EKF3 resets its yaw once in flight, when the vehicle first climbs above 2.5 m ("EKF3 IMU0
-  # MAG0 in-flight yaw alignment complete"; the paper trajectory passes 2.5 m at t = 22.5 s):
-  # the estimated heading jumps by about 1.4 deg (0.012) and the controller takes it out in 2 s.
+  # MAG0 in-flight yaw alignment complete"; the paper trajectory passes 2.5 m at t = 22.5 s).
+  # A fresh SITL started by hand has COMPASS_DEC 0 at its first yaw alignment, so the estimated
+  # heading then jumps by about 1.4 deg (0.012) and the controller takes it out in 2 s. `offboard
+  # demo --autopilot ardupilot-sitl` presets COMPASS_DEC of the home (docs/ardupilot-physics.md):
+  # a step of 0.26 deg, 0.0023 at most; this bound is for the SITL started by hand.
   att_err_max_settled_max: 0.02

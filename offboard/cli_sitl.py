@@ -86,8 +86,13 @@ def cmd_demo_sitl(args) -> int:
             sitl_cfg = physics.sitl_config(found.path, fcfg.base, speedup)
         except ValueError as exc:
             raise _usage(str(exc)) from None
-    else:
-        sitl_cfg = S.ArduPilotSitlConfig(found.path, speedup=speedup)
+    else:  # the firmware's own quad: only the declination of the home (sim_bridge.ardupilot_json)
+        from sim_bridge.ardupilot_json import SITL_HOME_DECLINATION_RAD, format_parm
+
+        home_parm = (out / "ardupilot-home.parm").resolve()
+        home_parm.write_text(format_parm({"COMPASS_DEC": SITL_HOME_DECLINATION_RAD},
+                                         "COMPASS_DEC of the SITL's home, for EKF3's first yaw alignment"))
+        sitl_cfg = S.ArduPilotSitlConfig(found.path, speedup=speedup, extra_defaults=(home_parm,))
     sitl = S.ArduPilotSitl(sitl_cfg)
     try:
         try:
