@@ -330,6 +330,9 @@ RATE_BW_YAW_RAD_S = 1.0  # yaw: ~30 times less torque authority per unit inertia
 ANGLE_P_RP = 4.0  # [1/s], below a quarter of the rate loop's crossover
 ANGLE_P_YAW = 0.25
 ACCEL_USE = 0.5  # share of the torque authority left at hover that the shaping may command
+# COMPASS_DEC [rad] at the SITL's home (offboard.sitl.ARDUPILOT_HOME, ArduPilot's CMAC field), the
+# value COMPASS_AUTODEC takes from the firmware's own table (AP_Declination) at the first GPS fix.
+SITL_HOME_DECLINATION_RAD = 0.2233572
 
 
 def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
@@ -358,7 +361,17 @@ def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
 
     Accelerations (ATC_ACCEL_*_MAX, centi-degrees/s^2): ``ACCEL_USE`` of the acceleration
     the rotors can give at hover, where a rotor has ``min(t_hover, 1 - t_hover)`` of
-    headroom, i.e. u up to twice that."""
+    headroom, i.e. u up to twice that.
+
+    Declination. A fresh SITL (no eeprom.bin) has COMPASS_DEC 0 and EKF3 aligns its yaw to the
+    compass (``NavEKF3_core::setYawFromMag``, ``AP_NavEKF3_MagFusion.cpp``) about 5 s after
+    start, before the GPS fix that sets the declination: the heading starts one declination
+    (12.8 deg) off. The ground heading fusion of EK3_MAG_CAL 3 takes that out over minutes
+    (still 2.2 deg at take-off), and the in-flight yaw alignment at 2.5 m
+    (``controlMagYawReset``, EKF3_MAG_FINAL_RESET_ALT) then moves the estimate by what is left
+    in one step. COMPASS_DEC at the home, as a vehicle that had a GPS fix there before would
+    have saved it, makes the first alignment right (COMPASS_AUTODEC still sets it at the fix).
+    Elsewhere than at the SITL's home this entry is no worse than the default 0."""
     L, b, c = v.arm_length_m, v.rotor_thrust_coeff, v.rotor_drag_coeff
     w_max = v.rotor_speed_max_rad_s
     s0, s1 = SPIN_MIN, SPIN_MAX
@@ -396,6 +409,7 @@ def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
         # SITL's physics frame rate (default 1200 Hz): one frame per main-loop cycle
         # (SCHED_LOOP_RATE 400) is a third of the packets for the same control.
         "SIM_RATE_HZ": SIM_RATE_HZ,
+        "COMPASS_DEC": SITL_HOME_DECLINATION_RAD,
     }
 
 
@@ -438,13 +452,20 @@ def read_truth_log(path) -> tuple[dict, dict]:
     return {"t": np.array(t), "pos": np.array(pos), "q": np.array(q), "on_ground": np.array(ground)}, figures
 
 
-def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned_m, settle_s: float) -> dict:
+def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned_m, settle_s: float,
+                  est_q=None, q_d=None, att_window=None) -> dict:
     """The truth at the flight's samples (linear interpolation at the vehicle's time stamps,
     which in lockstep are the physics' time): position error of the firmware's estimate
     (``truth_vs_ekf_*``, every sample in the truth's span; ``_settled`` from ``settle_s`` of
     trajectory time), the true tracking error against the reference once settled
     (``truth_pos_rmse_settled_m``, what the flight's own RMSE measures on the estimate), and
-    the largest true tilt in the air."""
+    the largest true tilt in the air.
+
+    With the flight's estimated and desired quaternions ([w, x, y, z] rows) and a boolean
+    ``att_window`` (the samples the flight's ``att_err_max_settled`` is taken over): the
+    largest angle between the firmware's attitude estimate and the truth
+    (``truth_vs_ekf_att_max_deg``) and the attitude error |vec(q_d^-1 q)| on the true
+    attitude (``truth_att_err_max_settled``; the flight's own figure is on the estimate)."""
     import numpy as np
 
     tv = np.asarray(t_vehicle_s, dtype=float)
@@ -463,7 +484,22 @@ def truth_figures(truth: dict, t_vehicle_s, t_traj_s, est_pos_ned_m, ref_pos_ned
     def rms(x):
         return float(np.sqrt(np.mean(x * x))) if x.size else None
 
+    att = {}
+    if est_q is not None and q_d is not None and att_window is not None:
+        win = ok & np.asarray(att_window, dtype=bool)
+        qe, qd = np.asarray(est_q, dtype=float)[win], np.asarray(q_d, dtype=float)[win]
+        fin = np.isfinite(qe).all(axis=1) & np.isfinite(qd).all(axis=1)
+        qt = np.column_stack([np.interp(tv[win][fin], truth["t"], q[:, i]) for i in range(4)])
+        qt /= np.linalg.norm(qt, axis=1, keepdims=True)
+        qe, qd = qe[fin], qd[fin]
+        if len(qt):
+            dot_est = np.abs(np.sum(qe * qt, axis=1))
+            # |vec(q_d^-1 q)| = sqrt(1 - (q_d . q)^2) for unit quaternions
+            dot_d = np.abs(np.sum(qd * qt, axis=1))
+            att = {"truth_vs_ekf_att_max_deg": float(np.degrees(2.0 * np.arccos(np.clip(dot_est, 0, 1))).max()),
+                   "truth_att_err_max_settled": float(np.sqrt(np.clip(1.0 - dot_d ** 2, 0, 1)).max())}
     return {
+        **att,
         "truth_vs_ekf_rmse_m": rms(err), "truth_vs_ekf_max_m": float(err.max()) if err.size else None,
         "truth_vs_ekf_rmse_settled_m": rms(err[settled]), "truth_vs_ekf_samples": int(err.size),
         "truth_pos_rmse_settled_m": rms(np.linalg.norm(ref[ok][track] - tru[track], axis=1)),

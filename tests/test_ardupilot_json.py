@@ -11,6 +11,7 @@ import re
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -185,6 +186,33 @@ def test_rate_p_from_torque_authority():
     assert p["ATC_RAT_RLL_P"] * tau_max / v.inertia_kg_m2[0] == pytest.approx(J.RATE_BW_RP_RAD_S, rel=1e-3)
 
 
+def test_declination_of_the_sitl_home_is_preset():
+    """EKF3 aligns its yaw to the compass before the GPS fix that sets COMPASS_DEC: with the
+    fresh SITL's 0 its heading started 12.8 deg off, and the in-flight yaw alignment at 2.5 m
+    then moved it by the 1.2 deg still left (the attitude error peak of a default-preset
+    flight, 0.0115 > 0.01). The value is the one COMPASS_AUTODEC set at the SITL's home in a
+    flight's dataflash log (PARM COMPASS_DEC 0.2233572), i.e. AP_Declination's at that place."""
+    from offboard.sitl import ARDUPILOT_HOME
+
+    assert ARDUPILOT_HOME.startswith("-35.363261,149.165230,")
+    for config in ("default.yaml", "x500.yaml"):
+        cfg = load_config(REPO / "config" / config, [])
+        assert J.firmware_params(cfg.vehicle, cfg.gravity_m_s2)["COMPASS_DEC"] == pytest.approx(0.2233572, abs=1e-7)
+
+
+def test_demo_parm_path_is_absolute(tmp_path, monkeypatch):
+    """The firmware runs in its own folder: a relative --out must still name its .parm file."""
+    from offboard.cli_sitl import BundledPhysics
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rel").mkdir()
+    phys = BundledPhysics("config/default.yaml", [], Path("rel"), lambda s: None)
+    sc = phys.sitl_config(tmp_path / "arducopter", CFG)
+    parm = sc.extra_defaults[0]
+    assert parm.is_absolute() and parm.is_file() and parm == tmp_path / "rel" / "ardupilot-physics.parm"
+    assert "COMPASS_DEC      0.223357" in parm.read_text()
+
+
 @pytest.mark.parametrize("config, parm", [("default.yaml", "paper_3kg.parm"), ("x500.yaml", "x500.parm")])
 def test_checked_in_parm_files_are_current(config, parm):
     out = subprocess.run([sys.executable, "-m", "sim_bridge", "--physics-for", "ardupilot", "--config",
@@ -256,6 +284,27 @@ def test_truth_figures_against_a_hand_computed_case():
     assert f["truth_vs_ekf_rmse_settled_m"] == pytest.approx(0.05)
     assert f["truth_pos_rmse_settled_m"] == pytest.approx(0.1)  # samples at t 3 and 4
     assert f["truth_tilt_max_deg"] == pytest.approx(math.degrees(0.1))
+    assert "truth_att_err_max_settled" not in f  # no attitudes given
+
+
+def test_truth_attitude_figures_against_a_hand_computed_case():
+    """The estimate 1.2 deg of yaw off a level truth, the desired attitude 0.5 deg of yaw off
+    the estimate: the flight sees sin(0.25 deg); the truth is 0.7 deg off q_d."""
+    t = np.linspace(0.0, 10.0, 501)
+    truth = {"t": t, "pos": np.zeros((t.size, 3)), "q": np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1)),
+             "on_ground": np.zeros(t.size, dtype=bool)}
+    tv = np.array([1.0, 2.0, 3.0, 4.0])
+
+    def yaw_q(deg):
+        a = math.radians(deg)
+        return [math.cos(0.5 * a), 0.0, 0.0, math.sin(0.5 * a)]
+
+    est_q = np.array([yaw_q(1.2)] * 4)
+    q_d = np.array([yaw_q(0.7)] * 3 + [yaw_q(-5.0)])  # the last sample outside the window
+    f = J.truth_figures(truth, tv, tv, np.zeros((4, 3)), np.zeros((4, 3)), 0.0, est_q, q_d,
+                        np.array([True, True, True, False]))
+    assert f["truth_vs_ekf_att_max_deg"] == pytest.approx(1.2, abs=1e-9)
+    assert f["truth_att_err_max_settled"] == pytest.approx(math.sin(math.radians(0.35)), rel=1e-9)
 
 
 def test_demo_physics_bundled_needs_the_real_firmware():
