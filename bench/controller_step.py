@@ -23,8 +23,8 @@ from offboard.control.cascade import Cascade
 from offboard.control.euler_ftsmc import EulerFTSMC
 from offboard.control.geometric import GeometricSE3
 from offboard.control.px4_cascade import PX4Cascade
-from offboard.trajectory import make_trajectory
-from offboard.types import VehicleState
+from offboard.core.trajectory import make_trajectory
+from offboard.core.types import VehicleState
 
 ROOT = Path(__file__).resolve().parent.parent
 

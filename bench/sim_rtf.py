@@ -36,7 +36,7 @@ def physics_only(cfg, duration_s: float) -> float:
 def closed_loop(cfg, duration_s: float, controller: str | None = None) -> float:
     ctrl = None
     if controller is not None:
-        from offboard.compare import make_controller
+        from offboard.lab.compare import make_controller
 
         ctrl = make_controller(controller, cfg)
     t0 = time.perf_counter()

@@ -26,15 +26,15 @@ except _metadata.PackageNotFoundError:  # a source tree that was never installed
 _EXPORTS = {
     "load_config": "offboard.config",
     "ConfigError": "offboard.config",
-    "Config": "offboard.params",
+    "Config": "offboard.core.params",
     "Cascade": "offboard.control.cascade",
-    "make_trajectory": "offboard.trajectory",
-    "Trajectory": "offboard.trajectory",
-    "VehicleState": "offboard.types",
-    "Reference": "offboard.types",
-    "ControlOutput": "offboard.types",
-    "Mixer": "offboard.allocation",
-    "ThrustCurve": "offboard.allocation",
+    "make_trajectory": "offboard.core.trajectory",
+    "Trajectory": "offboard.core.trajectory",
+    "VehicleState": "offboard.core.types",
+    "Reference": "offboard.core.types",
+    "ControlOutput": "offboard.core.types",
+    "Mixer": "offboard.core.allocation",
+    "ThrustCurve": "offboard.core.allocation",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

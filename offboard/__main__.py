@@ -1,8 +1,8 @@
-"""``python -m offboard`` = the ``offboard`` console script (imports ``offboard.cli`` as a
+"""``python -m offboard`` = the ``offboard`` console script (imports ``offboard.cli.main`` as a
 module, so its exception classes are the ones ``main`` catches)."""
 
 import sys
 
-from offboard.cli import main
+from offboard.cli.main import main
 
 sys.exit(main())

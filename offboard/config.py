@@ -1,10 +1,10 @@
 """YAML -> frozen, validated dataclasses (the edge; the core never reads files).
 
-A config file is a mapping whose keys are the fields of ``offboard.params.Config``. Two keys
+A config file is a mapping whose keys are the fields of ``offboard.core.params.Config``. Two keys
 are special:
 
 - ``extends: other.yaml`` deep-merges this file over another (paths relative to this file);
-  a file without it starts from the built-in defaults of ``offboard.params``;
+  a file without it starts from the built-in defaults of ``offboard.core.params``;
 - ``vehicle: vehicles/x500.yaml`` (a string) loads the vehicle from its own file; a mapping
   is taken inline.
 
@@ -24,7 +24,7 @@ from typing import Any, Literal, Union, get_args, get_origin
 
 import yaml
 
-from offboard.params import Config, ControllerConfig, VehicleParams
+from offboard.core.params import Config, ControllerConfig, VehicleParams
 
 
 class ConfigError(Exception):
@@ -187,7 +187,7 @@ def load_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     file name replaced by that file's contents. The tree's ``ORIGINS`` entry maps each leaf's
     dotted key to the file that set it, for error messages. Not validated:
     :func:`config_from_tree` does that, so that callers with extra sections
-    (``offboard.flight_params``) can take theirs out first."""
+    (``offboard.flight.params``) can take theirs out first."""
     path = Path(path).resolve()
     if path in seen:
         raise ConfigError(f"{seen[-1]}: extends: {path.name}: cycle ({' -> '.join(p.name for p in seen + (path,))})")
@@ -259,7 +259,7 @@ BUNDLED_DIRS = (Path(__file__).resolve().parent.parent / "config",)
 
 def defaults_note(path: str | Path) -> str | None:
     """A note for a preset of the user's that has no ``extends:``: every key it does not set
-    takes the built-in default of ``offboard/params.py``, not
+    takes the built-in default of ``offboard/core/params.py``, not
     ``config/default.yaml``'s. None for the bundled presets and for a file that extends."""
     p = Path(path)
     try:
@@ -277,7 +277,7 @@ def defaults_note(path: str | Path) -> str | None:
         shipped = ()
     if any(rp.parent == d or rp.parent.parent == d for d in BUNDLED_DIRS + shipped):
         return None
-    return (f"{path} has no extends: the keys it does not set take their built-in defaults (offboard/params.py), "
+    return (f"{path} has no extends: the keys it does not set take their built-in defaults (offboard/core/params.py), "
             f"not config/default.yaml's; add `extends: default.yaml` (a path relative to the file) to start from it")
 
 
@@ -341,7 +341,7 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
     return data
 
 
-# sections of a preset that only a MAVLink flight reads (offboard.flight_params)
+# sections of a preset that only a MAVLink flight reads (offboard.flight.params)
 FLIGHT_SECTIONS = ("mission", "safety", "link", "bus")
 
 

@@ -84,8 +84,8 @@ from typing import Optional
 
 import numpy as np
 
-from offboard.geometry import q_conj, q_exp_rate, q_from_euler_rpy, q_mul, q_rotate, q_to_euler_rpy, q_to_rot, yaw_of_q
-from offboard.params import VehicleParams
+from offboard.core.geometry import q_conj, q_exp_rate, q_from_euler_rpy, q_mul, q_rotate, q_to_euler_rpy, q_to_rot, yaw_of_q
+from offboard.core.params import VehicleParams
 from sim_bridge.ap_params import ParamSpec
 from sim_bridge.autopilot import (ACCEPTED, FAILED, GUID_OPTIONS_THRUST, IGNORE_ATTITUDE, IGNORE_PITCH_RATE,
                                   IGNORE_ROLL_RATE, IGNORE_THROTTLE, IGNORE_YAW_RATE, LANDED_IN_AIR,

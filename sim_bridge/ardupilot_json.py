@@ -35,7 +35,7 @@ at -135 deg (rear left) CCW, motor 3 at -45 deg (front left) CW, motor 4 at 135 
 right) CW; quad + (``MOTOR_FRAME_TYPE_PLUS``): 1 at 90 (right) CCW, 2 at -90 (left) CCW, 3 at
 0 (front) CW, 4 at 180 (rear) CW. Servo output i is motor i (SERVOi_FUNCTION 33..36 by
 default). :data:`AP_TO_MODEL` is derived from the angles and spins against the model's own
-layout (``offboard.allocation.LAYOUTS``) rather than assumed; for both frames it comes out the
+layout (``offboard.core.allocation.LAYOUTS``) rather than assumed; for both frames it comes out the
 identity, since PX4's numbering that the model uses is the same for these two frames.
 """
 
@@ -53,7 +53,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
-from offboard.allocation import LAYOUTS
+from offboard.core.allocation import LAYOUTS
 
 SERVO_MAGIC_16 = 18458  # 16-channel packet (SIM_JSON.h servo_packet_16)
 SERVO_FORMAT = "<HHI16H"
@@ -117,7 +117,7 @@ def encode_state(timestamp_s: float, gyro_frd_rad_s, accel_body_frd_m_s2, pos_ne
 
 
 def motor_map(frame: str) -> tuple[int, ...]:
-    """``m[i]``: the model's rotor (index in ``offboard.allocation.LAYOUTS[frame]``) that is
+    """``m[i]``: the model's rotor (index in ``offboard.core.allocation.LAYOUTS[frame]``) that is
     ArduPilot's motor i + 1, matched by position and spin direction."""
     layout = LAYOUTS[frame]
     out = []
@@ -333,7 +333,7 @@ ACCEL_USE = 0.5  # share of the torque authority left at hover that the shaping 
 
 
 def firmware_params(v, gravity_m_s2: float) -> dict[str, float]:
-    """ArduCopter parameters that fly the model ``v`` (offboard.params.VehicleParams) through
+    """ArduCopter parameters that fly the model ``v`` (offboard.core.params.VehicleParams) through
     this physics: frame, thrust curve, hover throttle, rate and angle gains, accelerations.
 
     Thrust curve (``libraries/AP_Motors/AP_Motors_Thrust_Linearization.cpp``): the mixer's

@@ -41,11 +41,11 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from offboard import modes
-from offboard.allocation import Mixer, ThrustCurve, allocation_matrix
+from offboard.mavlink import modes
+from offboard.core.allocation import Mixer, ThrustCurve, allocation_matrix
 from offboard.control.px4 import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
-from offboard.geometry import yaw_of_q
-from offboard.params import VehicleParams
+from offboard.core.geometry import yaw_of_q
+from offboard.core.params import VehicleParams
 from sim_bridge import px4
 from sim_bridge.ap_params import (ParamSpec, ParamTable, decode_param_value,  # noqa: F401 (re-exported)
                                    encode_param_value)

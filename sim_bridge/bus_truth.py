@@ -1,7 +1,7 @@
 """The bundled vehicle's ground truth on the Zenoh bus (``sim-vehicle --zenoh ENDPOINT``).
 
 Under its own namespace ``<ns>`` (``--zenoh-namespace``, default ``sim/<sysid>``), JSON with
-``"schema": 1`` (the same conventions as ``offboard.bus``; ``t`` is simulated seconds since boot,
+``"schema": 1`` (the same conventions as ``offboard.bus.zenoh_bus``; ``t`` is simulated seconds since boot,
 the clock of the vehicle's MAVLink timestamps):
 
     ``<ns>/truth``  at 50 Hz (the vehicle.jsonl truth rate): t, k, pos_ned_m, vel_ned_m_s,
@@ -15,13 +15,13 @@ the clock of the vehicle's MAVLink timestamps):
     liveliness token ``<ns>/alive``
 
 It sees what vehicle.jsonl sees (the CLI hands it the same records), publishing through the
-bounded :class:`offboard.bus.Outbox`, so the physics never waits on the network.
+bounded :class:`offboard.bus.zenoh_bus.Outbox`, so the physics never waits on the network.
 """
 
 from __future__ import annotations
 
-from offboard.bus import BusClient, Outbox, _declare_publishers
-from offboard.bus_protocol import SCHEMA
+from offboard.bus.zenoh_bus import BusClient, Outbox, _declare_publishers
+from offboard.bus.protocol import SCHEMA
 
 
 class TruthBus:

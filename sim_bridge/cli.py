@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Optional
 
 from offboard.config import ConfigError, load_config
-from offboard.loop import QuietGC
+from offboard.flight.loop import QuietGC
 
 WAKE_S = 0.004  # longest the physics waits between catch-up bursts [s of wall time]
 
@@ -164,7 +164,7 @@ def _check_physics_for(args) -> None:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    from offboard.procs import exit_with_parent
+    from offboard.flight.procs import exit_with_parent
 
     exit_with_parent()  # started by demo, fleet or faults in a session of its own: not outliving it
     try:
@@ -172,7 +172,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:
             raise _UsageError("--sysid and --compid must be in 1..255")
         if args.realtime:
-            from offboard.rt import RealtimeError, require
+            from offboard.flight.rt import RealtimeError, require
             try:
                 require(args.realtime, "--realtime")
             except RealtimeError as exc:
@@ -196,7 +196,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.require_signing and not args.key_file:
             raise _UsageError("--require-signing needs --key-file")
         if args.key_file:
-            from offboard.signing import SigningError, load_key
+            from offboard.mavlink.signing import SigningError, load_key
             try:
                 key = load_key(args.key_file)
             except SigningError as exc:
@@ -237,7 +237,7 @@ def main(argv: Optional[list[str]] = None) -> int:
 
     truth_bus = None
     if args.zenoh:  # ground truth on the bus: the records vehicle.jsonl gets
-        from offboard.bus import BusError
+        from offboard.bus.zenoh_bus import BusError
         from sim_bridge.bus_truth import TruthBus
         try:
             truth_bus = TruthBus(args.zenoh, args.zenoh_namespace or f"sim/{args.sysid}", vehicle)
@@ -284,8 +284,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     print("READY " + json.dumps(ready), flush=True)
     rc = 0
     try:
-        from offboard.rt import realtime
-        with realtime(args.realtime, "--realtime"):  # the physics thread only (offboard.rt)
+        from offboard.flight.rt import realtime
+        with realtime(args.realtime, "--realtime"):  # the physics thread only (offboard.flight.rt)
             rc = _run(vehicle, face, args.speed, args.duration, log, stop)
     finally:
         for s, h in old.items():

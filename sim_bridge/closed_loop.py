@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offboard.allocation import Mixer
-from offboard.geometry import normalize, q_conj, q_exp_rate, q_from_euler_rpy, q_mul, q_rotate
-from offboard.metrics import FlightFigures, flight_figures
-from offboard.params import Config, SimConfig
-from offboard.trajectory import make_trajectory
-from offboard.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.allocation import Mixer
+from offboard.core.geometry import normalize, q_conj, q_exp_rate, q_from_euler_rpy, q_mul, q_rotate
+from offboard.core.metrics import FlightFigures, flight_figures
+from offboard.core.params import Config, SimConfig
+from offboard.core.trajectory import make_trajectory
+from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 from sim_bridge.dynamics import N_STATE, Plant, PlantParams, Truth
 
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.allocation import allocation_matrix
-from offboard.params import SimConfig, VehicleParams
+from offboard.core.allocation import allocation_matrix
+from offboard.core.params import SimConfig, VehicleParams
 
 # Paper Section VI: amplitude, angular frequency [rad/s], phase [rad].
 PAPER_VARIATIONS = ((0.025, 0.03, 0.3), (0.03, 0.02, 0.25), (0.04, 0.04, 0.35), (0.035, 0.015, 0.4))

@@ -58,8 +58,8 @@ try:
 except ImportError:  # pragma: no cover - older pymavlink
     from pymavlink.dialects.v20 import ardupilotmega as mavlink  # type: ignore[no-redef]
 
-from offboard import modes
-from offboard.geometry import q_rotate, q_conj, q_to_euler_rpy
+from offboard.mavlink import modes
+from offboard.core.geometry import q_rotate, q_conj, q_to_euler_rpy
 from sim_bridge import px4
 from sim_bridge.autopilot import (ACCEPTED, DENIED, FAILED, SEVERITY_INFO, UNSUPPORTED, ARM_FORCE_MAGIC, Event,
                                   ParamSpec, StateIn, decode_param_value, encode_param_value)
@@ -135,8 +135,8 @@ class TlogWriter:
 
 def parse_vehicle_url(url: str) -> tuple[str, str, int]:
     """(kind, host, port) for the vehicle's link: ``udpout`` or ``udpin`` only.
-    Uses ``offboard.link.parse_url`` (every spelling the controller takes)."""
-    from offboard.link import LinkUrlError, parse_url
+    Uses ``offboard.mavlink.link.parse_url`` (every spelling the controller takes)."""
+    from offboard.mavlink.link import LinkUrlError, parse_url
     try:
         u = parse_url(url)
     except LinkUrlError as exc:
@@ -184,8 +184,8 @@ class MavlinkFace:
         if require_signing and signing_key is None:
             raise FaceError("require_signing needs a signing key")
         if signing_key is not None:
-            from offboard.link import enable_signing
-            from offboard.signing import signing_timestamp
+            from offboard.mavlink.link import enable_signing
+            from offboard.mavlink.signing import signing_timestamp
             self._signing_ts = signing_timestamp
             enable_signing(self.mav, self.rx, signing_key, 0,
                            signing_timestamp(wall_clock()) if wall_clock is not None else 0,
@@ -218,7 +218,7 @@ class MavlinkFace:
         return self.sock.fileno()
 
     def signing_counters(self) -> dict:
-        from offboard.link import signing_counters
+        from offboard.mavlink.link import signing_counters
         return signing_counters(self.rx)
 
     def _send(self, t: float, msg) -> None:

@@ -15,8 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from offboard.allocation import Mixer
-from offboard.params import Config
+from offboard.core.allocation import Mixer
+from offboard.core.params import Config
 from sim_bridge.autopilot import Actuation, ActuatorSetpoint, Autopilot, Event, Flavour, StateIn
 from sim_bridge.closed_loop import make_plant
 from sim_bridge.dynamics import Truth

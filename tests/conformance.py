@@ -53,9 +53,9 @@ if __name__ == "__main__" and __package__ in (None, ""):  # run as a script from
 
 from pymavlink import mavutil  # noqa: E402
 
-from offboard import modes as _mode_table  # noqa: E402
-from offboard import px4_events  # noqa: E402
-from offboard.link import parse_url  # noqa: E402
+from offboard.mavlink import modes as _mode_table  # noqa: E402
+from offboard.mavlink import px4_events  # noqa: E402
+from offboard.mavlink.link import parse_url  # noqa: E402
 
 mavlink = mavutil.mavlink
 

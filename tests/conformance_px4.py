@@ -3,7 +3,7 @@ bundled PX4 flavour (tests/test_sitl_px4.py compares them and keeps the explaine
 
     python tests/conformance_px4.py --url udpin://127.0.0.1:14545 [--json]
 
-The session (tests/conformance.py ``Session``) also renders PX4's EVENTs (offboard.px4_events,
+The session (tests/conformance.py ``Session``) also renders PX4's EVENTs (offboard.mavlink.px4_events,
 the SITL's metadata) into its texts. Steps, after waiting for PX4's pre-arm checks (SYS_STATUS
 ``MAV_SYS_STATUS_PREARM_CHECK`` healthy, at most 60 s):
 
@@ -38,7 +38,7 @@ if __name__ == "__main__" and __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import conformance as C  # noqa: E402
-from offboard import modes  # noqa: E402
+from offboard.mavlink import modes  # noqa: E402
 
 mavlink = C.mavlink
 PREARM = 0x10000000

@@ -192,7 +192,7 @@ def finite(*xs: float) -> bool:
 
 def free_tcp_endpoint() -> str:
     """A Zenoh endpoint on a free loopback TCP port."""
-    from offboard.fleet import free_tcp_port
+    from offboard.cli.fleet import free_tcp_port
 
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
@@ -200,7 +200,7 @@ def free_tcp_endpoint() -> str:
 @pytest.fixture
 def router():
     """A Zenoh router session listening on a free loopback port (its endpoint), always closed."""
-    from offboard.bus import open_router
+    from offboard.bus.zenoh_bus import open_router
 
     ep = free_tcp_endpoint()
     r = open_router([ep])
@@ -220,9 +220,9 @@ def in_ci() -> bool:
 
 
 def require_sitl_binary(autopilot: str = "ardupilot"):
-    """The SITL binary (offboard.sitl.find_binary); missing: a failure in CI (CI=true), where
+    """The SITL binary (offboard.lab.sitl.find_binary); missing: a failure in CI (CI=true), where
     ../shared/sitl is part of the checkout, a skip with one reason line elsewhere."""
-    from offboard.sitl import SitlNotFound, find_binary
+    from offboard.lab.sitl import SitlNotFound, find_binary
 
     try:
         return find_binary(autopilot)
@@ -246,16 +246,16 @@ class SitlVehicle:
     instance: int
     folder: Path
     pid: int
-    readiness: object  # offboard.sitl_ready.Readiness or Px4Readiness
-    process: object  # offboard.sitl.SitlProcess
+    readiness: object  # offboard.lab.sitl_ready.Readiness or Px4Readiness
+    process: object  # offboard.lab.sitl.SitlProcess
 
 
 def _ardupilot_sitl(binary, keep_dir: Path):
-    """ArduCopter SITL (offboard.sitl.ArduPilotSitl) started in a fresh folder with a free
-    instance, waited for until ready to arm (offboard.sitl_ready), always stopped; its folder
+    """ArduCopter SITL (offboard.lab.sitl.ArduPilotSitl) started in a fresh folder with a free
+    instance, waited for until ready to arm (offboard.lab.sitl_ready), always stopped; its folder
     (console log, logs/) is kept under ``keep_dir``."""
-    from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
-    from offboard.sitl_ready import NotReady, wait_ardupilot_ready
+    from offboard.lab.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
+    from offboard.lab.sitl_ready import NotReady, wait_ardupilot_ready
 
     sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
     try:
@@ -300,13 +300,13 @@ PX4_READY_TIMEOUT_S = 40.0  # a fresh PX4 SIH can arm about 6 s after start
 
 @pytest.fixture
 def px4_sitl(px4_sitl_binary, tmp_path):
-    """PX4 SITL (offboard.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
-    given the rig's estimator tuning (offboard.cli_sitl.PX4_RIG_PARAMS) and waited for until it
-    can arm (offboard.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
+    """PX4 SITL (offboard.lab.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
+    given the rig's estimator tuning (offboard.cli.sitl.PX4_RIG_PARAMS) and waited for until it
+    can arm (offboard.lab.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
     with the ulog) is kept under the test's tmp_path/sitl."""
-    from offboard.cli_sitl import PX4_RIG_PARAMS
-    from offboard.sitl import Px4Sitl, Px4SitlConfig, SitlError
-    from offboard.sitl_ready import NotReady, wait_px4_ready
+    from offboard.cli.sitl import PX4_RIG_PARAMS
+    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig, SitlError
+    from offboard.lab.sitl_ready import NotReady, wait_px4_ready
 
     sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
     try:

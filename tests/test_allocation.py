@@ -1,4 +1,4 @@
-"""offboard.allocation against geometry and hand computation.
+"""offboard.core.allocation against geometry and hand computation.
 
 The allocation matrix is rebuilt here from first principles (D10 row order F, tau_x, tau_y,
 tau_z): rotor i at r_i = (x_i, y_i, 0) FRD pushes f_i = (0, 0, -b w_i^2), so its torque is
@@ -17,8 +17,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from offboard.allocation import Mixer, ThrustCurve, allocation_matrix
-from offboard.params import VehicleParams
+from offboard.core.allocation import Mixer, ThrustCurve, allocation_matrix
+from offboard.core.params import VehicleParams
 
 B, C, ARM = 1.84e-5, 2.944e-7, 1.0  # config/vehicles/paper_3kg.yaml
 W_MIN, W_MAX = 100.0, 1000.0

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from offboard.config import load_config
-from offboard.geometry import q_from_euler_rpy, q_to_euler_rpy, yaw_of_q
+from offboard.core.geometry import q_from_euler_rpy, q_to_euler_rpy, yaw_of_q
 from sim_bridge import autopilot as apm
 from sim_bridge.ardupilot import (GROUND_IDLE, THROTTLE_UNLIMITED, Firmware, request_data_stream,
                                   throttle_boosted)

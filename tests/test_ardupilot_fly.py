@@ -16,7 +16,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
+from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from offboard.allocation import LAYOUTS, allocation_matrix
+from offboard.core.allocation import LAYOUTS, allocation_matrix
 from offboard.config import load_config
 from sim_bridge import ardupilot_json as J
 

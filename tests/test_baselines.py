@@ -14,8 +14,8 @@ from offboard.control.euler_ftsmc import (EulerFTSMC, body_from_euler, euler_of_
                                           euler_rates)
 from offboard.control.geometric import GeometricSE3, lee_torque, quat_to_rot, rot_to_quat
 from offboard.control.px4_cascade import PX4Cascade
-from offboard.geometry import q_from_euler_rpy, q_mul, q_to_rot
-from offboard.types import Reference, VehicleState
+from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
+from offboard.core.types import Reference, VehicleState
 from sim_bridge.closed_loop import attitude_reference, run_closed_loop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,7 +192,7 @@ def _attitude_only(c, state, qd):
 
 
 def test_attitude_reference_rates_are_the_derivatives_of_q_d():
-    from offboard.geometry import q_conj
+    from offboard.core.geometry import q_conj
 
     cfg = _cfg("sim.attitude_reference.enabled=true", "sim.attitude_reference.rate_deg_s=180",
                "sim.attitude_reference.yaw_rate_deg_s=30")

@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import compare as cmp
+from offboard.lab import compare as cmp
 from offboard.config import load_config
 from offboard.control import px4
 from offboard.control.cascade import Cascade
 from offboard.control.euler_ftsmc import EulerFTSMC, _AngleFilter, euler_of_quat
 from offboard.control.geometric import GeometricIntegral, GeometricSE3
 from offboard.control.px4_cascade import PX4Cascade
-from offboard.geometry import q_from_euler_rpy, q_mul, q_to_rot
-from offboard.outputs import command_of, torque_authority_nm, world_yaw_rate
-from offboard.types import ControlOutput, Reference, VehicleState
+from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
+from offboard.flight.outputs import command_of, torque_authority_nm, world_yaw_rate
+from offboard.core.types import ControlOutput, Reference, VehicleState
 from sim_bridge.closed_loop import run_closed_loop
 
 ROOT = Path(__file__).resolve().parents[1]

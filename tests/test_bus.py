@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import bus_protocol as P
+from offboard.bus import protocol as P
 from offboard.config import load_config
 from offboard.control.cascade import Cascade
-from offboard.mission import Phase
-from offboard.trajectory import CircleTrajectory, HoverTrajectory
-from offboard.types import Reference, VehicleState
+from offboard.flight.mission import Phase
+from offboard.core.trajectory import CircleTrajectory, HoverTrajectory
+from offboard.core.types import Reference, VehicleState
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -138,7 +138,7 @@ class _SlowPublisher:
 
 
 def test_outbox_never_blocks_the_caller_and_drops_oldest_when_full():
-    from offboard.bus import Outbox
+    from offboard.bus.zenoh_bus import Outbox
 
     pub = _SlowPublisher(0.02)
     ob = Outbox({"state": pub}, size=8)
@@ -182,7 +182,7 @@ def test_mission_operator_hold_and_land_in_flight_only():
 
 @pytest.fixture
 def client(router):
-    from offboard.bus import BusClient
+    from offboard.bus.zenoh_bus import BusClient
 
     c = BusClient(connect=[router])
     try:
@@ -210,7 +210,7 @@ class _Collector:
     """Drains subscribers into lists (the test's own loop, no callbacks)."""
 
     def __init__(self, client, *keys):
-        from offboard.bus import loads
+        from offboard.bus.zenoh_bus import loads
 
         self.loads = loads
         self.subs = [client.subscribe(k, 65536) for k in keys]
@@ -238,7 +238,7 @@ class _Collector:
 
 @pytest.mark.network
 def test_flight_on_the_bus_state_control_goto_gains_land(router, client, tmp_path):
-    from offboard.logio import read_csv
+    from offboard.flight.logio import read_csv
 
     col = _Collector(client, "fleet/v1/**", "sim/1/truth")
     out = tmp_path / "demo"
@@ -328,8 +328,8 @@ def test_slow_subscriber_does_not_stall_the_loop_and_lost_ground_station_lands(r
     """Two flights on two vehicles: without the bus, and with the bus at the loop rate while a
     subscriber in another session sleeps 20 ms in its handler; the ground station's token then
     goes away and the controller lands (bus.on_ground_station_lost=land)."""
-    from offboard.bus import BusClient
-    from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+    from offboard.bus.zenoh_bus import BusClient
+    from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
 
     results = {}
     for name in ("without", "with"):
@@ -349,7 +349,7 @@ def test_slow_subscriber_does_not_stall_the_loop_and_lost_ground_station_lands(r
                 p = _popen(*_fly_cmd(port, "--duration", "60", "--zenoh", router, "--set", "bus.namespace=fleet/v7",
                                      "--set", "bus.state_rate_hz=100", "--set", "bus.control_rate_hz=100",
                                      "--set", "bus.on_ground_station_lost=land"))
-                from offboard.bus import loads
+                from offboard.bus.zenoh_bus import loads
                 deadline = time.monotonic() + 40
                 seen_fly = None
                 while time.monotonic() < deadline and p.poll() is None:
@@ -392,7 +392,7 @@ def test_sim_vehicle_ground_truth_and_clean_exit_even_after_the_router_went_away
     import socket
 
     from conftest import free_tcp_endpoint
-    from offboard.bus import BusClient, open_router
+    from offboard.bus.zenoh_bus import BusClient, open_router
 
     ep = free_tcp_endpoint()
     r = open_router([ep])
@@ -463,7 +463,7 @@ def test_watch_prints_rates_and_latest_values(router, client):
 
 @pytest.mark.network
 def test_nothing_listening_is_one_line_exit_2():
-    from offboard.fleet import free_tcp_port
+    from offboard.cli.fleet import free_tcp_port
 
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     rc, out, err = _finish(_popen("offboard", "watch", "--zenoh", ep, "--duration", "1"), 20)
@@ -490,7 +490,7 @@ def test_fleet_of_three(tmp_path):
 def test_mission_operator_arm_only_when_asked():
     from test_loop import FakeVehicle, run_mission
 
-    from offboard.flight_params import MissionParams
+    from offboard.flight.params import MissionParams
 
     p = MissionParams(arm=False, command_retries=1, command_timeout_s=0.5)
     veh = FakeVehicle()

@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard import cli
-from offboard import compare as cmp
+from offboard.cli import main as cli
+from offboard.lab import compare as cmp
 from offboard.config import ConfigError, load_config
-from offboard.flight_params import LinkParams, MissionParams, load_flight_config
-from offboard.logio import read_csv, write_csv
-from offboard.mission import Mission, Observation, Phase
-from offboard.mission_types import PHASE_CODE
-from offboard.trajectory import HoverTrajectory, PaperTrajectory
-from offboard.types import VehicleState
+from offboard.flight.params import LinkParams, MissionParams, load_flight_config
+from offboard.flight.logio import read_csv, write_csv
+from offboard.flight.mission import Mission, Observation, Phase
+from offboard.core.mission_types import PHASE_CODE
+from offboard.core.trajectory import HoverTrajectory, PaperTrajectory
+from offboard.core.types import VehicleState
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = ROOT / "config" / "default.yaml"
@@ -155,9 +155,9 @@ def test_simulate_json_has_no_progress_lines(capsys):
 
 
 def test_flight_progress_line_names_elapsed_phase_and_error():
-    from offboard.flight import progress_line
-    from offboard.mission_types import Action, Setpoint
-    from offboard.types import Reference
+    from offboard.flight.run import progress_line
+    from offboard.core.mission_types import Action, Setpoint
+    from offboard.core.types import Reference
 
     z = np.zeros(3)
     act = Action(Phase.FLY, Setpoint.TRACK, Reference(np.array([1.0, 2.0, -2.0]), z, z), traj_t_s=12.34)
@@ -227,7 +227,7 @@ def test_a_preset_without_extends_gets_a_note_the_bundled_ones_do_not(tmp_path, 
 # --- demo: --set on both sides, the rate said -----------------------------------------------
 
 def test_demo_set_of_a_vehicle_key_goes_to_the_bundled_vehicle_too():
-    from offboard.cli_fly import demo_vehicle_sets, vehicle_command  # noqa: I001
+    from offboard.cli.fly import demo_vehicle_sets, vehicle_command  # noqa: I001
 
     said = []
     extra = demo_vehicle_sets(["vehicle.mass_kg=4.5", "attitude.gamma1=3", "sim.plant_mass_scale=1.1",
@@ -253,7 +253,7 @@ def test_fly_waits_long_enough_for_a_booting_px4():
 # --- plots -----------------------------------------------------------------------------------
 
 def test_flight_time_axis_is_monotonic_through_takeoff_and_fly():
-    from offboard.flight import flight_time_axis
+    from offboard.flight.run import flight_time_axis
 
     # the reference clock: TAKEOFF from -3 up to +1 (its settle time), then FLY restarts at 0
     phase = np.array([PHASE_CODE[Phase.ARM]] * 2 + [PHASE_CODE[Phase.TAKEOFF]] * 5 + [PHASE_CODE[Phase.FLY]] * 3
@@ -270,7 +270,7 @@ def test_flight_time_axis_is_monotonic_through_takeoff_and_fly():
 
 
 def test_plot_of_a_flight_log_shows_what_the_flight_drew_and_reads_old_logs(tmp_path):
-    from offboard.plots import flight_rows
+    from offboard.lab.plots import flight_rows
 
     n = 8
     phase = np.array([2, 4, 4, 5, 5, 5, 7, 7], dtype=float)  # ARM, TAKEOFF, FLY, LAND
@@ -290,7 +290,7 @@ def test_plot_of_a_flight_log_shows_what_the_flight_drew_and_reads_old_logs(tmp_
 
 
 def test_plot_without_matplotlib_is_one_line(files, monkeypatch, capsys):
-    import offboard.plots as plots
+    import offboard.lab.plots as plots
 
     monkeypatch.setattr(plots, "have_matplotlib", lambda: False)
     assert cli.main(["plot", str(files / "log.csv")]) == 2
@@ -300,7 +300,7 @@ def test_plot_without_matplotlib_is_one_line(files, monkeypatch, capsys):
 
 def test_figures_keep_equal_lines_apart_and_every_label_inside(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
-    import offboard.plots as plots
+    import offboard.lab.plots as plots
 
     figs = {}
 

@@ -148,7 +148,7 @@ def test_simulate_json_and_out(tmp_path):
     for name in ("fig1_tracking.png", "fig2_inputs.png", "fig3_adaptive.png", "fig4_errors_path.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the CSV reads back into the same figures
-    from offboard.logio import read_csv
+    from offboard.flight.logio import read_csv
 
     cols = read_csv(tmp_path / "simulate.csv")
     rms = float(np.sqrt(np.mean(np.sum(cols["e_pos"] ** 2, axis=1))))

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from offboard import compare as cmp
-from offboard.cli import main
+from offboard.lab import compare as cmp
+from offboard.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios.yaml"

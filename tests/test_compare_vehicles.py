@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from offboard import compare as cmp
+from offboard.lab import compare as cmp
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""offboard.config (YAML -> frozen dataclasses) and offboard.params (the dataclasses).
+"""offboard.config (YAML -> frozen dataclasses) and offboard.core.params (the dataclasses).
 
 Every user mistake must be a ``ConfigError`` whose text is one line naming the file and
 the dotted key (docs/architecture.md, "Edges").
@@ -27,8 +27,8 @@ from offboard.config import (
     parse_override,
     replace_path,
 )
-from offboard.flight import RATE_LOOP_BANDWIDTH_RAD_S  # a PX4-tuned rate loop (docs/control.md, "Presets and tuning")
-from offboard.params import (
+from offboard.flight.run import RATE_LOOP_BANDWIDTH_RAD_S  # a PX4-tuned rate loop (docs/control.md, "Presets and tuning")
+from offboard.core.params import (
     AttitudeGains,
     Config,
     PositionGains,
@@ -582,7 +582,7 @@ def _manifold_attitude_bandwidth(cfg) -> float:
 def test_presets_flying_rates_keep_the_manifold_inside_the_rate_loop_bandwidth(preset):
     """With Table 3's gains on the X500 (38 rad/s) the bundled PX4-like rate loop oscillated by
     +-13 deg in `offboard demo --config config/x500.yaml`; the default gains (7.7) fly it."""
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.params import load_flight_config
 
     # a preset for `fly` may carry mission/safety/link sections (ardupilot-sitl, px4-sih)
     cfg = load_flight_config(Path(__file__).resolve().parents[1] / "config" / preset).base

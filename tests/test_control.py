@@ -16,9 +16,9 @@ from scipy.spatial.transform import Rotation
 from offboard.control.attitude import AFTSMC, attitude_error, delta_fn, solve_M, switch_fn
 from offboard.control.cascade import Cascade, DesiredRateFilter, flat_rates
 from offboard.control.position import AdaptiveBackstepping, attitude_from_b3_yaw, tilt_quaternion
-from offboard.geometry import q_conj, q_exp_rate, q_mul, q_to_rot, skew
-from offboard.params import AttitudeGains, Config, PositionGains, VehicleParams
-from offboard.types import Reference, VehicleState
+from offboard.core.geometry import q_conj, q_exp_rate, q_mul, q_to_rot, skew
+from offboard.core.params import AttitudeGains, Config, PositionGains, VehicleParams
+from offboard.core.types import Reference, VehicleState
 
 G = 9.8
 RNG = np.random.default_rng(7)
@@ -339,7 +339,7 @@ def test_D8_K_hat_grows_with_norm_s_and_clamps():
 def _rotor_speeds_sq(v: VehicleParams, thrust_n: float, torque: np.ndarray) -> np.ndarray:
     """w^2 that makes the wrench, by numpy's solver on the allocation matrix (independent of
     the cascade's float rows)."""
-    from offboard.allocation import allocation_matrix
+    from offboard.core.allocation import allocation_matrix
 
     return np.linalg.solve(allocation_matrix(v), np.array([thrust_n, *torque]))
 
@@ -415,7 +415,7 @@ def test_D12_filter_transition_is_exact():
 def test_D12_flat_rates_match_the_exact_rate_of_a_circle():
     """Hover-thrust circle with only feed-forward: q_d(t) from the exact force history;
     its rate by finite differences equals flat_rates()."""
-    from offboard.trajectory import CircleTrajectory
+    from offboard.core.trajectory import CircleTrajectory
 
     traj = CircleTrajectory(np.array([0.0, 0, -2]), 2.0, 6.0)
     m = 3.0

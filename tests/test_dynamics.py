@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from offboard.params import ParamVariation, SimConfig, VehicleParams
+from offboard.core.params import ParamVariation, SimConfig, VehicleParams
 from sim_bridge.dynamics import N_STATE, Plant, PlantParams, derivative, rk4_step
 
 G = 9.8  # Table 3

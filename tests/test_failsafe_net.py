@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
 
 pytestmark = pytest.mark.network
 

@@ -1,7 +1,7 @@
-"""Fault scenarios over real UDP (offboard.faults): vehicle and controller as subprocesses,
+"""Fault scenarios over real UDP (offboard.lab.faults): vehicle and controller as subprocesses,
 the lossy relay between them; each asserts what the vehicle ends in (its own
 vehicle.jsonl) and how fast (HEARTBEATs tapped off the relay). Allowed end states: the safe
-end modes (offboard.modes.safe_end_modes: HOLD, LAND, RTL for PX4), landed and disarmed (or
+end modes (offboard.mavlink.modes.safe_end_modes: HOLD, LAND, RTL for PX4), landed and disarmed (or
 never armed). The bundled PX4 flavour's offboard loss is PX4's: COM_OBL_RC_ACT 0 without
 manual control falls back to AUTO.RTL (sim_bridge.px4)."""
 
@@ -11,7 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from offboard import faults as F
+from offboard.lab import faults as F
 
 pytestmark = pytest.mark.network
 

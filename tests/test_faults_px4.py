@@ -1,4 +1,4 @@
-"""A link-loss fault scenario against PX4's own firmware (offboard.faults_px4): a fresh PX4
+"""A link-loss fault scenario against PX4's own firmware (offboard.lab.faults_px4): a fresh PX4
 SITL (../shared/sitl/px4), the lossy relay, ``offboard fly`` on config/px4-sih.yaml; the link
 cut for 5 s in FLY. PX4's own failsafe (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 0 and no manual
 control: its fallback chain ends in RTL) takes the vehicle home and lands it; the controller
@@ -13,8 +13,8 @@ from __future__ import annotations
 import pytest
 
 from conftest import require_sitl_binary
-from offboard import faults as F
-from offboard import faults_px4
+from offboard.lab import faults as F
+from offboard.lab import faults_px4
 
 pytestmark = [pytest.mark.sitl, pytest.mark.network]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.cli_fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -70,7 +70,7 @@ def test_fly_whole_sequence_over_udp(vehicle):
     # here only that the statistics are there and the loop kept its rate
     assert lp["rate_hz"] == 100.0 and lp["cycles"] > 300 and lp["missed_deadlines"] <= 0.01 * lp["cycles"]
     assert lp["rx_rates_hz"]["ATTITUDE_QUATERNION"] > 50
-    assert lp["scheduling"] == "SCHED_OTHER"  # fly asks for real time only when configured (offboard.rt)
+    assert lp["scheduling"] == "SCHED_OTHER"  # fly asks for real time only when configured (offboard.flight.rt)
     for key in ("pos_rmse_m", "pos_rmse_settled_m", "final_pos_err_m", "att_err_max_settled", "reach_time_s",
                 "reach_time_bound_s", "torque_tv", "K_hat_max", "n_hat_max", "saturated_fraction", "nan", "wall_s",
                 "sim_s", "loop", "mode_changes"):
@@ -98,7 +98,7 @@ def test_fly_whole_sequence_over_udp(vehicle):
 
 def _listen_mode(port: int, timeout_s: float = 5.0) -> str:
     """Our own listener on the port the vehicle sends to, after the controller let go of it."""
-    from offboard import link as L
+    from offboard.mavlink import link as L
 
     lk = L.MavlinkLink(time.monotonic)
     lk.open(f"udpin://127.0.0.1:{port}")

@@ -1,4 +1,4 @@
-"""offboard.geometry against an independent implementation, scipy.spatial.transform.Rotation.
+"""offboard.core.geometry against an independent implementation, scipy.spatial.transform.Rotation.
 
 scipy stores quaternions scalar-last ``[x, y, z, w]``; the project is scalar-first
 ``[w, x, y, z]`` (docs/control.md, "Conventions"). Every comparison goes through two
@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from offboard import geometry as g
+from offboard.core import geometry as g
 
 TOL = 1e-12
 N_RANDOM = 400

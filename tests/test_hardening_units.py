@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.loop import SaturationWatch
+from offboard.flight.loop import SaturationWatch
 
 
 def test_saturation_watch_trips_only_when_sustained():
@@ -68,7 +68,7 @@ def test_motor_fault_caps_one_rotor(vehicle):
 
 
 def test_aggregator_keeps_the_heartbeat_across_a_reboot():
-    from offboard import link as L
+    from offboard.mavlink import link as L
 
     tx = L.Codec(1, 1)
     rx = L.Codec()
@@ -92,9 +92,9 @@ def test_link_pins_the_autopilot_address_and_counts_a_second_source(signed):
     import socket
     import time
 
-    from offboard import link as L
-    from offboard.cli_fly import free_udp_port
-    from offboard.signing import signing_timestamp
+    from offboard.mavlink import link as L
+    from offboard.cli.fly import free_udp_port
+    from offboard.mavlink.signing import signing_timestamp
 
     key = bytes(range(32))
     port = free_udp_port()

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from offboard import link as L
+from offboard.mavlink import link as L
 
 FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 M = L._mavlink  # noqa: SLF001 - the dialect the codec uses
@@ -95,7 +95,7 @@ def test_aggregator_takes_random_telemetry_and_keeps_a_valid_state(items, noise)
 
 @pytest.fixture(scope="module")
 def face():
-    from offboard.cli_fly import free_udp_port
+    from offboard.cli.fly import free_udp_port
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle
@@ -168,7 +168,7 @@ KEYS = ["controller", "position", "attitude", "sim", "vehicle", "trajectory", "a
                  st.dictionaries(st.sampled_from(KEYS), yaml_trees, max_size=4).map(repr)))
 def test_yaml_loader_errors_are_one_line(tmp_path_factory, text):
     from offboard.config import ConfigError, load_config
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.params import load_flight_config
 
     p = tmp_path_factory.mktemp("y") / "fuzz.yaml"
     p.write_text(text, encoding="utf-8", errors="surrogateescape")
@@ -185,7 +185,7 @@ def test_yaml_loader_random_trees(tmp_path_factory, tree):
     import yaml
 
     from offboard.config import ConfigError
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.params import load_flight_config
 
     p = tmp_path_factory.mktemp("y") / "tree.yaml"
     p.write_text(yaml.safe_dump(tree), encoding="utf-8")
@@ -197,7 +197,7 @@ def test_yaml_loader_random_trees(tmp_path_factory, tree):
 
 @pytest.fixture(scope="module")
 def signed_face():
-    from offboard.cli_fly import free_udp_port
+    from offboard.cli.fly import free_udp_port
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle

@@ -17,8 +17,8 @@ import pytest
 from offboard.config import load_config
 from offboard.control.attitude import AFTSMC
 from offboard.control.position import AdaptiveBackstepping
-from offboard.params import AttitudeGains, PositionGains
-from offboard.types import Reference
+from offboard.core.params import AttitudeGains, PositionGains
+from offboard.core.types import Reference
 
 J = (1.5, 1.5, 3.0)
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])

@@ -1,4 +1,4 @@
-"""offboard.link and offboard.modes: URLs, codec round trips, telemetry, and a real UDP
+"""offboard.mavlink.link and offboard.mavlink.modes: URLs, codec round trips, telemetry, and a real UDP
 conversation with a fake autopilot on 127.0.0.1."""
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from offboard import link as L
-from offboard import modes
-from offboard.geometry import q_from_axis_angle, q_from_euler_rpy
+from offboard.mavlink import link as L
+from offboard.mavlink import modes
+from offboard.core.geometry import q_from_axis_angle, q_from_euler_rpy
 
 # the dialect the link itself encodes with, used here as an independent decoder/encoder
 M = importlib.import_module(L.DIALECT)
@@ -529,7 +529,7 @@ def test_named_modes_and_errors():
 
 
 def test_modes_does_not_import_pymavlink():
-    code = "import sys, offboard.modes; sys.exit(1 if any(m.startswith('pymavlink') for m in sys.modules) else 0)"
+    code = "import sys, offboard.mavlink.modes; sys.exit(1 if any(m.startswith('pymavlink') for m in sys.modules) else 0)"
     assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
 
 

@@ -8,17 +8,17 @@ import math
 import numpy as np
 import pytest
 
-from offboard import modes
+from offboard.mavlink import modes
 from offboard.config import ConfigError
-from offboard.flight_params import MissionParams, SafetyParams, load_flight_config
-from offboard.link import Codec, ThrustSemanticsError
-from offboard.loop import (Command, LoopStats, SafetyError, SafetyGuard, Scheduler, StaleWatch, VehicleClock,
+from offboard.flight.params import MissionParams, SafetyParams, load_flight_config
+from offboard.mavlink.link import Codec, ThrustSemanticsError
+from offboard.flight.loop import (Command, LoopStats, SafetyError, SafetyGuard, Scheduler, StaleWatch, VehicleClock,
                            clamp_tilt, tilt_rad)
-from offboard.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase,
+from offboard.flight.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase,
                               Setpoint)
-from offboard.outputs import ENCODERS, command_of, torque_authority_nm
-from offboard.trajectory import PaperTrajectory
-from offboard.types import VehicleState
+from offboard.flight.outputs import ENCODERS, command_of, torque_authority_nm
+from offboard.core.trajectory import PaperTrajectory
+from offboard.core.types import VehicleState
 
 
 # --- scheduler --------------------------------------------------------------------------------
@@ -175,7 +175,7 @@ def test_thrust_rate_torque_limits():
 @pytest.mark.parametrize("yaw", [0.0, 1.0, -2.5, 3.0])
 @pytest.mark.parametrize("tilt_deg, axis", [(80.0, (1, 0)), (70.0, (0.6, -0.8)), (179.0, (0, 1))])
 def test_clamp_tilt_keeps_heading(yaw, tilt_deg, axis):
-    from offboard.geometry import q_mul
+    from offboard.core.geometry import q_mul
 
     a = math.radians(tilt_deg) / 2
     q_tilt = np.array([math.cos(a), axis[0] * math.sin(a), axis[1] * math.sin(a), 0.0])
@@ -217,7 +217,7 @@ def test_geofence_and_tilt_guard():
 # --- outputs ---------------------------------------------------------------------------------------
 
 def test_torque_authority_matches_the_vehicle_decoder():
-    from offboard.allocation import allocation_matrix
+    from offboard.core.allocation import allocation_matrix
     from offboard.control.px4 import torque_max_nm
 
     cfg = load_flight_config("config/default.yaml").base
@@ -250,7 +250,7 @@ def test_encoders_per_output_mode():
 
 def test_command_of_normalises_torque():
     from offboard.control.cascade import Cascade
-    from offboard.mission import Setpoint  # noqa: F401
+    from offboard.flight.mission import Setpoint  # noqa: F401
 
     cfg = load_flight_config("config/default.yaml").base
     out = Cascade(cfg).update(_state((0.0, 0.0, -1.0)), PaperTrajectory().sample(0.0), 0.0)

@@ -1,4 +1,4 @@
-"""``--backend mavsdk`` (offboard.mavsdk_backend) over real UDP on 127.0.0.1: the demo
+"""``--backend mavsdk`` (offboard.flight.mavsdk_backend) over real UDP on 127.0.0.1: the demo
 flies the bundled vehicle through the whole mission and meets the config's bounds; a
 missing vehicle and an unsupported combination give one line and exit 2."""
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.cli_fly import free_udp_port
+from offboard.cli.fly import free_udp_port
 
 try:
     import mavsdk.asyncio  # noqa: F401
@@ -42,7 +42,7 @@ def _run(args, timeout):
 
 @pytest.mark.network
 def test_demo_backend_mavsdk_flies(tmp_path):
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.params import load_flight_config
 
     rc, out, err = _run(["demo", "--backend", "mavsdk", "--duration", "10", "--json", "--out", str(tmp_path / "d")],
                         timeout=90)
@@ -87,7 +87,7 @@ def test_sigint_mid_flight_backend_mavsdk_leaves_the_vehicle_landing(tmp_path):
     import select
     import time
 
-    from offboard.cli_fly import start_vehicle, stop_vehicle, vehicle_command
+    from offboard.cli.fly import start_vehicle, stop_vehicle, vehicle_command
     from test_fly import SHORT, _listen_mode
 
     port = free_udp_port()
@@ -122,9 +122,9 @@ def test_position_is_aligned_to_the_attitude_timestamp():
     moved forward by velocity x 10 ms (and by at most ALIGN_MAX_S)."""
     import numpy as np
 
-    from offboard.loop import LoopStats
-    from offboard.link import ALIGN_MAX_S
-    from offboard.mavsdk_backend import _Telemetry
+    from offboard.flight.loop import LoopStats
+    from offboard.mavlink.link import ALIGN_MAX_S
+    from offboard.flight.mavsdk_backend import _Telemetry
 
     tm = _Telemetry(LoopStats(0.01), lambda: 0.0)
     tm.pos, tm.vel, tm.pos_rx = np.array([1.0, 2.0, -3.0]), np.array([0.8, -0.4, 0.1]), 5.000

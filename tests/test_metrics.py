@@ -1,4 +1,4 @@
-"""offboard.metrics against hand computation and numerical integration.
+"""offboard.core.metrics against hand computation and numerical integration.
 
 The reaching-time bound (paper eq. t9, t_r <= 2/mu1 ln((mu1 V0^1/2 + rho)/rho),
 rho = sqrt(2) mu2, V = |s|^2 / 2) is checked three ways: against the closed form, against
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from offboard.metrics import flight_figures, reach_time_bound_s, total_variation_per_s
+from offboard.core.metrics import flight_figures, reach_time_bound_s, total_variation_per_s
 
 CASES = [  # mu1, K (per axis), s0
     (5.0, (0.1, 0.1, 0.1), (0.3, -0.2, 0.05)),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from offboard.control import px4
-from offboard.geometry import q_from_euler_rpy, q_mul, q_from_axis_angle
+from offboard.core.geometry import q_from_euler_rpy, q_mul, q_from_axis_angle
 
 
 def test_attitude_p_small_errors_give_px4_gains():
@@ -88,14 +88,14 @@ def test_position_pid_hover_and_nan_axes():
     # far north of the setpoint: tilt limited to MPC_TILTMAX_AIR, pitch forward is negative pitch
     out = pos.update([-100, 0, -2], [0, 0, 0], [0, 0, -2], [0, 0, 0], 0.0, 0.01)
     assert out.tilt_limited
-    from offboard.geometry import q_to_euler_rpy
+    from offboard.core.geometry import q_to_euler_rpy
     r, p, y = q_to_euler_rpy(out.q_sp_wxyz)
     assert p == pytest.approx(-math.radians(45.0), abs=1e-6)
 
 
 def test_torque_max_of_quad_x():
-    from offboard.allocation import allocation_matrix
-    from offboard.params import VehicleParams
+    from offboard.core.allocation import allocation_matrix
+    from offboard.core.params import VehicleParams
     v = VehicleParams(arm_length_m=1.0, rotor_thrust_coeff=1e-5, rotor_drag_coeff=1e-7,
                       rotor_speed_min_rad_s=0.0, rotor_speed_max_rad_s=1000.0)
     t = px4.torque_max_nm(allocation_matrix(v), 0.0, 1000.0)

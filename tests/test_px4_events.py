@@ -1,4 +1,4 @@
-"""PX4's events: offboard.px4_events (pure) and their way through offboard.link into
+"""PX4's events: offboard.mavlink.px4_events (pure) and their way through offboard.mavlink.link into
 ``TelemetryAggregator.statustexts``.
 
 The frames below were captured from the PX4 SITL of ../shared/sitl/px4 (v1.17 alpha, SIH,
@@ -17,8 +17,8 @@ import struct
 import pytest
 
 from conftest import require_sitl_binary
-from offboard import link as L
-from offboard import px4_events as P
+from offboard.mavlink import link as L
+from offboard.mavlink import px4_events as P
 
 SYSID = 6  # PX4 SITL instance 5
 
@@ -216,7 +216,7 @@ def test_the_aggregator_keeps_events_as_texts_with_the_failing_checks(px4_metada
 
 
 def test_refusal_line_of_the_mission_names_px4s_reason(px4_metadata):
-    from offboard.mission import _Attempt, Observation
+    from offboard.flight.mission import _Attempt, Observation
 
     agg = L.TelemetryAggregator((SYSID, 1), event_metadata=px4_metadata)
     _heartbeat(agg, HOLD, 0.0)

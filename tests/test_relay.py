@@ -1,4 +1,4 @@
-"""The lossy relay (offboard.relay): the sans-I/O channel against its configured rates, and
+"""The lossy relay (offboard.lab.relay): the sans-I/O channel against its configured rates, and
 the UDP relay over loopback (bidirectional, cut window honoured)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from offboard.relay import Channel, Impairment, Relay, RelayError
+from offboard.lab.relay import Channel, Impairment, Relay, RelayError
 
 N = 20000
 

@@ -1,4 +1,4 @@
-"""ROS 2 interop (offboard.ros2 and bus.ros2): the RIHS01 type hash against published values,
+"""ROS 2 interop (offboard.bus.ros2 and bus.ros2): the RIHS01 type hash against published values,
 the hand-written CDR encoder against rosbags' serializer and deserializer, the frame
 conversion against scipy, the key and token strings against rmw_zenoh's documented examples,
 and over loopback a FlightBus publishing Odometry on the rmw_zenoh key (explicit
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from offboard import ros2 as R
-from offboard.types import VehicleState
+from offboard.bus import ros2 as R
+from offboard.core.types import VehicleState
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -208,7 +208,7 @@ def test_attachment_is_zenoh_ext_serialisation_of_seq_timestamp_gid():
 
 
 def test_ros2_module_does_not_import_zenoh():
-    out = subprocess.run([sys.executable, "-c", "import sys, offboard.ros2; print('zenoh' in sys.modules)"],
+    out = subprocess.run([sys.executable, "-c", "import sys, offboard.bus.ros2; print('zenoh' in sys.modules)"],
                          capture_output=True, text=True, cwd=REPO, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
 
@@ -219,7 +219,7 @@ def test_ros2_module_does_not_import_zenoh():
 
 def test_config_keys_validated_one_line_naming_the_key():
     from offboard.config import ConfigError
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.params import load_flight_config
 
     c = load_flight_config(CONFIG, ["bus.ros2.enabled=true", "bus.ros2.namespace=/v1", "bus.ros2.domain_id=7"])
     assert c.bus.ros2.enabled and c.bus.ros2.namespace == "/v1" and c.bus.ros2.domain_id == 7
@@ -242,8 +242,8 @@ def test_config_keys_validated_one_line_naming_the_key():
 
 
 def test_a_bus_namespace_that_is_no_ros_name_is_one_line_before_opening_anything():
-    from offboard.bus import BusError, FlightBus
-    from offboard.flight_params import BusEndpoints, BusParams, BusRos2Params
+    from offboard.bus.zenoh_bus import BusError, FlightBus
+    from offboard.flight.params import BusEndpoints, BusParams, BusRos2Params
 
     p = BusParams(enabled=True, endpoints=BusEndpoints(connect=("tcp/127.0.0.1:1",)),
                   ros2=BusRos2Params(enabled=True))
@@ -258,8 +258,8 @@ def test_a_bus_namespace_that_is_no_ros_name_is_one_line_before_opening_anything
 @pytest.mark.network
 def test_flight_bus_publishes_odometry_on_the_rmw_zenoh_key_with_tokens_and_attachment(router):
     typesys = pytest.importorskip("rosbags.typesys")
-    from offboard.bus import BusClient, FlightBus, is_put
-    from offboard.flight_params import BusEndpoints, BusParams, BusRos2Params
+    from offboard.bus.zenoh_bus import BusClient, FlightBus, is_put
+    from offboard.flight.params import BusEndpoints, BusParams, BusRos2Params
 
     ts = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
     key = "0/v3/odom/nav_msgs::msg::dds_::Odometry_/" + R.ODOMETRY_TYPE_HASH

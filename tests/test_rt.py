@@ -1,4 +1,4 @@
-"""offboard.rt: SCHED_FIFO for the loop thread only, restored on exit, and a one-line error
+"""offboard.flight.rt: SCHED_FIFO for the loop thread only, restored on exit, and a one-line error
 (exit 2 from the CLIs) where it is asked for and not permitted."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard import rt
+from offboard.flight import rt
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -77,7 +77,7 @@ def test_only_the_calling_thread_is_real_time_and_it_is_restored():
 @linux_only
 def test_not_permitted_fly_and_vehicle_give_one_line_and_exit_2():
     pre = _as_unprivileged()
-    probe = _run(pre + [sys.executable, "-c", "from offboard.rt import permitted; print(permitted(20))"])
+    probe = _run(pre + [sys.executable, "-c", "from offboard.flight.rt import permitted; print(permitted(20))"])
     if probe.stdout.strip() != "False":
         pytest.skip(f"SCHED_FIFO permitted even unprivileged here ({probe.stdout.strip()} {probe.stderr[-200:]})")
     # fails before looking for a vehicle: nothing listens on this port, and no wait for a heartbeat
@@ -91,7 +91,7 @@ def test_not_permitted_fly_and_vehicle_give_one_line_and_exit_2():
     assert v.returncode == 2 and len(vlines) == 1 and "--realtime=20: SCHED_FIFO not permitted" in vlines[0], v.stderr
     # demo/fleet's default `auto`: a note, then normal scheduling (0, 0) instead of an error
     a = _run(pre + [sys.executable, "-c",
-                    "from offboard.cli_fly import realtime_priorities; print(realtime_priorities('auto', print))"])
+                    "from offboard.cli.fly import realtime_priorities; print(realtime_priorities('auto', print))"])
     out = a.stdout.strip().splitlines()
     assert a.returncode == 0 and out[-1] == "(0, 0)" and out[0].startswith("note: real-time scheduling not permitted")
 
@@ -105,7 +105,7 @@ def test_demo_realtime_flag_is_validated():
 def test_set_process_fifo_sets_every_thread_of_another_process():
     import time
 
-    from offboard.rt import permitted, set_process_fifo
+    from offboard.flight.rt import permitted, set_process_fifo
 
     if not permitted(10):
         pytest.skip("SCHED_FIFO not permitted here")
@@ -129,7 +129,7 @@ def test_auto_realtime_only_when_each_loop_has_a_cpu():
     once, so ``auto`` falls back to normal scheduling and says why."""
     import os
 
-    from offboard.cli_fly import realtime_priorities
+    from offboard.cli.fly import realtime_priorities
 
     said = []
     cpus = len(os.sched_getaffinity(0))

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from offboard import link as L
-from offboard.signing import SigningError, SigningKey, load_key, parse_key, signing_timestamp, write_key
+from offboard.mavlink import link as L
+from offboard.mavlink.signing import SigningError, SigningKey, load_key, parse_key, signing_timestamp, write_key
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -174,8 +174,8 @@ def test_replayed_frames_of_the_signed_controller_are_dropped(sim_vehicle, key_f
     """A relay between the two captures every frame the signed controller sends; once the
     flight is over (landed, disarmed) the capture is replayed at the vehicle: nothing of it
     is handled, the vehicle stays disarmed on the ground."""
-    from offboard.cli_fly import free_udp_port
-    from offboard.relay import Impairment, Relay
+    from offboard.cli.fly import free_udp_port
+    from offboard.lab.relay import Impairment, Relay
 
     ctrl_port = free_udp_port()
     relay = Relay(("127.0.0.1", 0), ("127.0.0.1", ctrl_port), Impairment()).start()

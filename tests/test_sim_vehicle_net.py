@@ -205,7 +205,7 @@ def test_actuator_control_target_matches_plant_stepped_directly(sim_vehicle, mav
     are the test's own. Both sides run the same RK4 on the same floats, so the only
     difference allowed is rounding (tolerance 1e-9 m, 1e-9 in q)."""
     import numpy as np
-    from offboard.allocation import ThrustCurve
+    from offboard.core.allocation import ThrustCurve
     from offboard.config import load_config
     from sim_bridge.dynamics import Plant, PlantParams
 

@@ -55,7 +55,7 @@ def _lock_free(path) -> bool:
 
 
 def test_harness_starts_real_binary_and_stops_it(ardupilot_sitl_binary):
-    from offboard.sitl import (ArduPilotSitl, ArduPilotSitlConfig, Port, instances_from_env, lock_path, pid_alive,
+    from offboard.lab.sitl import (ArduPilotSitl, ArduPilotSitlConfig, Port, instances_from_env, lock_path, pid_alive,
                                port_free)
 
     sitl = ArduPilotSitl(ArduPilotSitlConfig(ardupilot_sitl_binary.path, start_timeout_s=15.0))
@@ -100,7 +100,7 @@ def test_demo_with_a_missing_sitl_binary_exits_2_with_one_line():
 def test_demo_flies_against_the_real_sitl_and_keeps_its_log(ardupilot_sitl_binary, tmp_path):
     """The demo starts the SITL, waits until it can arm, flies from the ground, lands, stops
     the SITL, and writes the usual outputs plus the SITL's folder; accepted, exit 0."""
-    from offboard.sitl import pid_alive
+    from offboard.lab.sitl import pid_alive
 
     out = tmp_path / "demo"
     cmd = [sys.executable, "-m", "offboard", "demo", "--autopilot", "ardupilot-sitl", "--sitl-binary",

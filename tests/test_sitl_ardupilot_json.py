@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.sitl, pytest.mark.network]
 
 
 def test_demo_on_bundled_physics_behind_real_firmware(ardupilot_sitl_binary, tmp_path):
-    from offboard.sitl import pid_alive
+    from offboard.lab.sitl import pid_alive
 
     out = tmp_path / "demo"
     cmd = [sys.executable, "-m", "offboard", "demo", "--autopilot", "ardupilot-sitl", "--physics", "bundled",

@@ -1,4 +1,4 @@
-"""offboard/sitl.py and offboard/sitl_ready.py without the real firmware: where the binary is
+"""offboard/lab/sitl.py and offboard/lab/sitl_ready.py without the real firmware: where the binary is
 looked for, instance locks and ports, start/stop of a stand-in process, the readiness
 criterion on made-up messages."""
 
@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from offboard import sitl as S
-from offboard.sitl_ready import (EKF_CONST_POS_MODE, EKF_NEEDED, ESTIMATOR_NEEDED, MAV_SYS_STATUS_PREARM_CHECK,
+from offboard.lab import sitl as S
+from offboard.lab.sitl_ready import (EKF_CONST_POS_MODE, EKF_NEEDED, ESTIMATOR_NEEDED, MAV_SYS_STATUS_PREARM_CHECK,
                                  _Px4Watch, _Watch)
 
 
@@ -246,7 +246,7 @@ def test_ready_only_when_gps_ekf_prearm_and_position_all_hold():
 
 
 def test_px4_ready_only_when_estimator_prearm_and_standby_hold_together():
-    # the order a fresh PX4 SIH gives them (offboard/sitl_ready.py's docstring)
+    # the order a fresh PX4 SIH gives them (offboard/lab/sitl_ready.py's docstring)
     now = [0.0]
     w = _Px4Watch(0.0, lambda: now[0], (4, 1), lambda s: None)
     pre = MAV_SYS_STATUS_PREARM_CHECK

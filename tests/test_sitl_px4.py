@@ -31,7 +31,7 @@ TORQUE_REFUSAL = re.compile(r"offboard: error: PX4 (\d+)\.(\d+)\.(\d+) does not 
 
 
 def test_px4_harness_starts_real_binary_and_stops_it():
-    from offboard.sitl import Px4Sitl, Px4SitlConfig, pid_alive
+    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig, pid_alive
 
     found = require_sitl_binary("px4")
     with Px4Sitl(Px4SitlConfig(found.path)) as p:
@@ -61,8 +61,8 @@ def test_px4_demo_missing_binary_is_one_line(tmp_path):
 
 
 def test_px4_demo_from_the_ground_with_rates_lands_accepted(tmp_path):
-    from offboard.mission import PHASE_CODE, Phase
-    from offboard.sitl import pid_alive
+    from offboard.flight.mission import PHASE_CODE, Phase
+    from offboard.lab.sitl import pid_alive
 
     require_sitl_binary("px4")
     out = tmp_path / "demo"
@@ -133,7 +133,7 @@ EXPLAINED_PX4: dict[str, str] = {
 def test_conformance_real_px4_vs_bundled_px4(sim_vehicle):
     import conformance
     import conformance_px4
-    from offboard.sitl import Px4Sitl, Px4SitlConfig, SitlError
+    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig, SitlError
 
     found = require_sitl_binary("px4")
     bundled_vehicle = sim_vehicle(autopilot="px4")

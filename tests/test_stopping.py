@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard import procs
+from offboard.flight import procs
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -245,8 +245,8 @@ def test_compare_ctrl_c_stops_the_workers_at_once(kind, presses, tmp_path):
 
 
 def test_accepted_only_for_a_flight_that_ended_as_planned():
-    from offboard.flight import accepted
-    from offboard.flight_params import load_flight_config
+    from offboard.flight.run import accepted
+    from offboard.flight.params import load_flight_config
 
     cfg = load_flight_config(REPO / "config" / "default.yaml", []).base
     acc = cfg.acceptance
@@ -266,7 +266,7 @@ def test_a_child_in_its_own_session_dies_with_its_killed_parent(tmp_path):
     SIGKILL to the parent, and the vehicle still stops (PR_SET_PDEATHSIG), writing its end."""
     parent_code = (
         "import sys, time\n"
-        "from offboard.cli_fly import free_udp_port, start_vehicle, vehicle_command\n"
+        "from offboard.cli.fly import free_udp_port, start_vehicle, vehicle_command\n"
         f"p, info = start_vehicle(vehicle_command(free_udp_port(), 'px4', 'config/default.yaml', {str(tmp_path)!r}))\n"
         "print(p.pid, flush=True)\n"
         "time.sleep(60)\n")

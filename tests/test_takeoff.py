@@ -12,19 +12,19 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from offboard import modes  # noqa: E402
+from offboard.mavlink import modes  # noqa: E402
 from offboard.config import load_config  # noqa: E402
 from offboard.control.cascade import Cascade  # noqa: E402
-from offboard.flight import CycleCommand  # noqa: E402
-from offboard.flight_params import MissionParams, SafetyParams  # noqa: E402
-from offboard.geometry import q_from_euler_rpy, yaw_of_q  # noqa: E402
-from offboard.link import Codec, LinkUrl, TelemetryAggregator, parse_url  # noqa: E402
-from offboard.loop import Command, SafetyGuard, StreamSupervisor, VehicleClock  # noqa: E402
-from offboard.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission,  # noqa: E402
+from offboard.flight.run import CycleCommand  # noqa: E402
+from offboard.flight.params import MissionParams, SafetyParams  # noqa: E402
+from offboard.core.geometry import q_from_euler_rpy, yaw_of_q  # noqa: E402
+from offboard.mavlink.link import Codec, LinkUrl, TelemetryAggregator, parse_url  # noqa: E402
+from offboard.flight.loop import Command, SafetyGuard, StreamSupervisor, VehicleClock  # noqa: E402
+from offboard.flight.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission,  # noqa: E402
                               Observation, Phase, Setpoint, TakeoffPath)
-from offboard.outputs import ENCODERS, command_of, ground_command, torque_authority_nm  # noqa: E402
-from offboard.trajectory import HoverTrajectory, PaperTrajectory, WaypointTrajectory  # noqa: E402
-from offboard.types import Reference, VehicleState  # noqa: E402
+from offboard.flight.outputs import ENCODERS, command_of, ground_command, torque_authority_nm  # noqa: E402
+from offboard.core.trajectory import HoverTrajectory, PaperTrajectory, WaypointTrajectory  # noqa: E402
+from offboard.core.types import Reference, VehicleState  # noqa: E402
 
 
 def _state(pos, t=0.0, vel=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0)):
@@ -172,7 +172,7 @@ def test_cycle_command_on_the_ground_is_level_at_the_vehicle_heading_with_zero_r
     yaw = 0.7
     st = _state((0.0, 0.0, 0.0), t=1.0, q=q_from_euler_rpy(0.0, 0.0, yaw))
     ref = Reference(np.array([3.0, 3.0, -0.3]), np.array([0.5, 0.5, -0.5]), np.zeros(3))
-    from offboard.mission import Action
+    from offboard.flight.mission import Action
     act = Action(Phase.TAKEOFF, Setpoint.TRACK, ref, ground_hold=True)
     obs = Observation(now_s=1.0, state=st, fresh=True, armed=True, mode="GUIDED")
     _act, cmd, out, _dt, _new = step.decide(act, obs, st, True, None)

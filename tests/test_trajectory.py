@@ -1,4 +1,4 @@
-"""offboard.trajectory: analytic derivatives against finite differences, closed forms,
+"""offboard.core.trajectory: analytic derivatives against finite differences, closed forms,
 waypoint timing, and the factory."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import re
 import numpy as np
 import pytest
 
-from offboard.params import TrajectoryConfig
-from offboard.trajectory import (
+from offboard.core.params import TrajectoryConfig
+from offboard.core.trajectory import (
     MIN_JERK_PEAK_TO_MEAN_SPEED,
     CircleTrajectory,
     FigureEightTrajectory,
@@ -22,7 +22,7 @@ from offboard.trajectory import (
     WaypointTrajectory,
     make_trajectory,
 )
-from offboard.types import Reference
+from offboard.core.types import Reference
 
 H = 1e-4  # finite-difference step [s]
 RTOL = 1e-5

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from offboard import compare as cmp
-from offboard import tune
-from offboard.cli import main
+from offboard.lab import compare as cmp
+from offboard.lab import tune
+from offboard.cli.main import main
 from offboard.config import ConfigError, config_to_dict, load_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,8 +18,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from offboard import sitl as S  # noqa: E402
-from offboard.sitl_ready import wait_ardupilot_ready  # noqa: E402
+from offboard.lab import sitl as S  # noqa: E402
+from offboard.lab.sitl_ready import wait_ardupilot_ready  # noqa: E402
 
 
 def main() -> int:

@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from offboard.geometry import q_conj, q_mul
-from offboard.params import AttitudeGains
+from offboard.core.geometry import q_conj, q_mul
+from offboard.core.params import AttitudeGains
 
 
 def delta_fn(e: np.ndarray, r: float, eps: float, form: str) -> tuple[np.ndarray, np.ndarray]:

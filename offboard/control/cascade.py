@@ -9,13 +9,13 @@ import math
 
 import numpy as np
 
-from offboard.allocation import ThrustCurve, allocation_matrix
+from offboard.core.allocation import ThrustCurve, allocation_matrix
 from offboard.control.attitude import AFTSMC
 from offboard.control.position import AdaptiveBackstepping, attitude_from_b3_yaw
 from offboard.control.reference import AttitudeReferenceLimiter
-from offboard.geometry import q_conj, q_mul
-from offboard.params import Config
-from offboard.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.geometry import q_conj, q_mul
+from offboard.core.params import Config
+from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
 
 class DesiredRateFilter:

@@ -63,11 +63,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.allocation import ThrustCurve
+from offboard.core.allocation import ThrustCurve
 from offboard.control.position import AdaptiveBackstepping
-from offboard.geometry import q_from_euler_rpy
-from offboard.params import Config
-from offboard.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.geometry import q_from_euler_rpy
+from offboard.core.params import Config
+from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
 Vec3 = tuple[float, float, float]
 _PI, _TWO_PI = math.pi, 2.0 * math.pi

@@ -48,11 +48,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.allocation import ThrustCurve, allocation_matrix
+from offboard.core.allocation import ThrustCurve, allocation_matrix
 from offboard.control.cascade import DesiredRateFilter
 from offboard.control.px4 import torque_max_nm
-from offboard.params import Config
-from offboard.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.params import Config
+from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
 Vec3 = tuple[float, float, float]
 

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from offboard.params import PositionGains
+from offboard.core.params import PositionGains
 
 def tilt_quaternion(b3: np.ndarray) -> np.ndarray:
     """The tilt-only q (no rotation about the world z) with R(q) e3 = b3 (D1, eq. 24 in NED).

@@ -47,7 +47,7 @@ from typing import Optional
 
 import numpy as np
 
-from offboard.geometry import q_conj, q_mul, q_to_rot, rot_to_q
+from offboard.core.geometry import q_conj, q_mul, q_to_rot, rot_to_q
 
 Vec3 = tuple[float, float, float]
 

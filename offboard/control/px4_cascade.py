@@ -41,11 +41,11 @@ import math
 
 import numpy as np
 
-from offboard.allocation import ThrustCurve, allocation_matrix
+from offboard.core.allocation import ThrustCurve, allocation_matrix
 from offboard.control import px4
-from offboard.geometry import q_conj, q_mul, q_to_rot
-from offboard.params import Config
-from offboard.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.geometry import q_conj, q_mul, q_to_rot
+from offboard.core.params import Config
+from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
 DGYRO_CUTOFF_HZ = 30.0  # PX4 IMU_DGYRO_CUTOFF [Hz]
 

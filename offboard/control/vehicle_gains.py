@@ -5,7 +5,7 @@ Inputs, all from the vehicle file (and, for the ``rates``/``attitude`` outputs, 
 autopilot's rate-loop bandwidth):
 
     tau_max_i  torque the rotors can add about axis i at hover thrust, from the allocation
-               matrix and the rotor limits (offboard.allocation)            [N m]
+               matrix and the rotor limits (offboard.core.allocation)            [N m]
     alpha_i    = tau_max_i / J_i, the angular acceleration authority          [rad/s^2]
     w_motor    = 1 / motor_time_constant_s                                    [rad/s]
 
@@ -35,8 +35,8 @@ import math
 
 import numpy as np
 
-from offboard.allocation import allocation_matrix
-from offboard.params import VehicleParams
+from offboard.core.allocation import allocation_matrix
+from offboard.core.params import VehicleParams
 
 AUTO_KEYS = {"attitude": ("gamma1", "gamma2", "eps", "mu1", "K_max", "yaw_gain_scale", "ref_acc_max_rad_s2",
                           "ref_rate_max_rad_s"),

@@ -1,12 +1,12 @@
 """Listen to a fresh PX4 SITL's offboard link: arming refusal, OFFBOARD without setpoints,
 PX4's own take-off, OFFBOARD with position setpoints, then offboard loss; every EVENT (410)
-decoded with offboard.px4_events (the SITL's etc/extras/all_events.json.xz) and printed
+decoded with offboard.mavlink.px4_events (the SITL's etc/extras/all_events.json.xz) and printed
 with its raw frame as hex (what tests/test_px4_events.py keeps).
 
     PYTHONPATH=. python tools/px4_sih/events_probe.py [--instances 5,6,7] [--loss-s 20]
         [--param COM_OBL_RC_ACT=4 ...] [--frames frames.jsonl]
 
-One PX4 at a time (offboard.sitl.Px4Sitl, stopped at the end whatever happens).
+One PX4 at a time (offboard.lab.sitl.Px4Sitl, stopped at the end whatever happens).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from offboard import link as L  # noqa: E402
-from offboard import modes, px4_events  # noqa: E402
-from offboard.sitl import Px4Sitl, Px4SitlConfig, find_binary  # noqa: E402
+from offboard.mavlink import link as L  # noqa: E402
+from offboard.mavlink import modes, px4_events  # noqa: E402
+from offboard.lab.sitl import Px4Sitl, Px4SitlConfig, find_binary  # noqa: E402
 
 
 def main() -> int:
