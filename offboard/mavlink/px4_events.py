@@ -486,12 +486,12 @@ def _fill(message: str, values: list) -> str:
 
 def default_metadata_path(env: Optional[Mapping[str, str]] = None) -> Optional[Path]:
     """``$OFFBOARD_PX4_EVENTS`` if set (an empty value: none), else the metadata of the PX4
-    SITL firmware that :func:`offboard.lab.sitl.find_binary` finds, if it has it; else None."""
+    SITL firmware that :func:`offboard.mavlink.firmware.find_binary` finds, if it has it; else None."""
     env = os.environ if env is None else env
     if ENV_METADATA in env:
         text = env[ENV_METADATA].strip()
         return Path(text).expanduser() if text else None
-    from offboard.lab.sitl import SitlNotFound, find_binary
+    from offboard.mavlink.firmware import SitlNotFound, find_binary
 
     try:
         found = find_binary("px4", env=env)
