@@ -134,8 +134,10 @@ def test_license_file_is_bsd_3_clause():
 # --- --out: where the files are, progress lines ---------------------------------------------
 
 def test_simulate_says_where_its_files_are_and_prints_progress(tmp_path, capsys, monkeypatch):
-    orig = cli._progress_printer
-    monkeypatch.setattr(cli, "_progress_printer", lambda every_s=5.0: orig(0.0))
+    from offboard.cli import simulate
+
+    orig = simulate._progress_printer
+    monkeypatch.setattr(simulate, "_progress_printer", lambda every_s=5.0: orig(0.0))
     out = tmp_path / "sim"
     rc = cli.main(["simulate", "--duration", "2", "--out", str(out), "--set", "sim.motors=false"])
     err = capsys.readouterr().err.splitlines()

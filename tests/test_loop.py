@@ -13,9 +13,9 @@ from offboard.config import ConfigError
 from offboard.flight.params import MissionParams, SafetyParams, load_flight_config
 from offboard.mavlink.link import Codec, ThrustSemanticsError
 from offboard.flight.loop import (Command, LoopStats, SafetyError, SafetyGuard, Scheduler, StaleWatch, VehicleClock,
-                           clamp_tilt, tilt_rad)
+                                  clamp_tilt, tilt_rad)
 from offboard.flight.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Phase,
-                              Setpoint)
+                                     Setpoint)
 from offboard.flight.outputs import ENCODERS, command_of, torque_authority_nm
 from offboard.core.trajectory import PaperTrajectory
 from offboard.core.types import VehicleState

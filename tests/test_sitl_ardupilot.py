@@ -56,7 +56,7 @@ def _lock_free(path) -> bool:
 
 def test_harness_starts_real_binary_and_stops_it(ardupilot_sitl_binary):
     from offboard.lab.sitl import (ArduPilotSitl, ArduPilotSitlConfig, Port, instances_from_env, lock_path, pid_alive,
-                               port_free)
+                                   port_free)
 
     sitl = ArduPilotSitl(ArduPilotSitlConfig(ardupilot_sitl_binary.path, start_timeout_s=15.0))
     with sitl as p:

@@ -15,7 +15,7 @@ import pytest
 from conftest import REPO
 from offboard.lab import sitl as S
 from offboard.lab.sitl_ready import (EKF_CONST_POS_MODE, EKF_NEEDED, ESTIMATOR_NEEDED, MAV_SYS_STATUS_PREARM_CHECK,
-                                 _Px4Watch, _Watch)
+                                     _Px4Watch, _Watch)
 
 
 def _exe(path: Path, text: str = "#!/bin/sh\nexit 0\n") -> Path:

@@ -21,7 +21,7 @@ from offboard.core.geometry import q_from_euler_rpy, yaw_of_q  # noqa: E402
 from offboard.mavlink.link import Codec, LinkUrl, TelemetryAggregator, parse_url  # noqa: E402
 from offboard.flight.loop import Command, SafetyGuard, StreamSupervisor, VehicleClock  # noqa: E402
 from offboard.flight.mission import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission,  # noqa: E402
-                              Observation, Phase, Setpoint, TakeoffPath)
+                                     Observation, Phase, Setpoint, TakeoffPath)
 from offboard.flight.outputs import ENCODERS, command_of, ground_command, torque_authority_nm  # noqa: E402
 from offboard.core.trajectory import HoverTrajectory, PaperTrajectory, WaypointTrajectory  # noqa: E402
 from offboard.core.types import Reference, VehicleState  # noqa: E402

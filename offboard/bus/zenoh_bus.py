@@ -305,7 +305,7 @@ class FlightBus:
 
     def poll(self, k: int, mission, cascade, state) -> tuple[Any, Optional[str]]:
         """(cascade, operator request) for this cycle; never blocks."""
-        from offboard.flight.mission import Phase
+        from offboard.core.mission_types import Phase
 
         while (sample := self._traj_sub.try_recv()) is not None:
             self.commands += 1

@@ -19,7 +19,6 @@ in one terminal, ``offboard demo --zenoh tcp/127.0.0.1:7447`` in another).
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -28,7 +27,8 @@ import time
 from pathlib import Path
 from typing import Optional
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from offboard.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+
 INTERRUPT_LAND_S = 40.0  # after a Ctrl-C: how long the controllers get to land and exit
 TRAJECTORIES = ("circle", "figure8", "hover")
 
@@ -40,7 +40,7 @@ def free_tcp_port() -> int:
 
 
 def _usage(msg: str) -> Exception:
-    from offboard.cli.main import UsageError
+    from offboard.cli.common import UsageError
 
     return UsageError(msg)
 
@@ -69,19 +69,19 @@ def controller_command(i: int, udp_port: int, endpoint: str, config: str, east_m
 
 
 def cmd_fleet(args) -> int:
-    from offboard.cli.main import _resolve_config
-    from offboard.cli.fly import (_Interrupt, free_udp_port, realtime_priorities, start_vehicle, stop_vehicle,
+    from offboard.cli.common import resolve_config
+    from offboard.cli.fly import (Interrupt, realtime_priorities, start_vehicle, stop_vehicle,
                                   vehicle_command)
-    from offboard.flight.procs import popen_own_group, wait_vehicle_down
+    from offboard.flight.procs import free_udp_port, popen_own_group, wait_vehicle_down
 
     if not 1 <= args.vehicles <= 16:
         raise _usage(f"--vehicles {args.vehicles}: must be in 1..16")
     if not args.duration > 0:
         raise _usage(f"--duration: must be > 0, got {args.duration}")
-    from offboard.cli.main import out_dir
+    from offboard.cli.common import out_dir
 
     out_dir(args.out)
-    config = str(_resolve_config(args.config))
+    config = str(resolve_config(args.config))
     from offboard.flight.params import load_flight_config
 
     load_flight_config(config, args.overrides)  # a bad config: one line, exit 2, before starting anything
@@ -101,7 +101,7 @@ def cmd_fleet(args) -> int:
     ctrls: list[tuple[int, subprocess.Popen, object]] = []
     client = None
     rows: list[dict] = []
-    intr = _Interrupt()
+    intr = Interrupt()
     with intr:
         try:
             log(f"router on {endpoint}")
@@ -303,7 +303,7 @@ def _print_watch(table: dict, alive: set, t: float, tty: bool) -> None:
 
 
 def add_subcommands(sub) -> None:
-    from offboard.cli.main import _add_config_args
+    from offboard.cli.common import add_config_args
     from offboard.cli.fly import add_realtime_arg
 
     f = sub.add_parser("fleet", help="N bundled vehicles and N controllers on one Zenoh router")
@@ -314,7 +314,7 @@ def add_subcommands(sub) -> None:
     f.add_argument("--spacing", type=float, default=4.0, help="metres east between the copies (default %(default)s)")
     f.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                    help="the bundled vehicles' flavour (default %(default)s)")
-    _add_config_args(f)
+    add_config_args(f)
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default="out/fleet", help="logs per vehicle (default: %(default)s)")
     add_realtime_arg(f)

@@ -14,32 +14,33 @@ import json
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Callable, Optional
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from offboard.cli.common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError, add_config_args, fmt, out_dir,
+                                 print_summary, resolve_config, wrote)
+from offboard.flight.procs import DEMO_VEHICLE_SETS, free_udp_port
+
 READY_TIMEOUT_S = 15.0
 PROGRESS_S = 5.0  # a progress line this often within a long phase (not with --json)
 
 
-def _usage(msg: str) -> Exception:
-    from offboard.cli.main import UsageError
-
+def usage_error(msg: str) -> Exception:
+    """The CLI's one-line user error (:class:`offboard.cli.common.UsageError`), to raise."""
     return UsageError(msg)
 
 
-def _load(config: str, overrides: list[str]):
-    from offboard.cli.main import _resolve_config
+def load_flight(config: str, overrides: list[str]):
+    """``--config`` (a path or a bundled preset) with ``--set``: the validated FlightConfig."""
     from offboard.flight.params import load_flight_config
 
-    return load_flight_config(_resolve_config(config), overrides)
+    return load_flight_config(resolve_config(config), overrides)
 
 
-class _Interrupt:
+class Interrupt:
     """SIGINT sets a flag the loop reads once per cycle (the mission then commands
     Hold/Land before exiting); a second SIGINT while that is going on changes nothing there
     (it is counted: waiting for the bundled vehicle to land afterwards stops at it)."""
@@ -49,7 +50,7 @@ class _Interrupt:
         self.count = 0
         self._old = None
 
-    def __enter__(self) -> "_Interrupt":
+    def __enter__(self) -> "Interrupt":
         self._old = signal.signal(signal.SIGINT, self._handle)
         return self
 
@@ -64,14 +65,14 @@ class _Interrupt:
         signal.signal(signal.SIGINT, self._old)
 
 
-def _log(quiet: bool):
+def stderr_log(quiet: bool):
     def log(s: str) -> None:
         if not quiet:
             print(f"offboard: {s}", file=sys.stderr, flush=True)
     return log
 
 
-def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
+def run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as_json: bool,
                 title: str, extra: Optional[dict] = None, quiet: bool = False, backend: str = "pymavlink",
                 vehicle: Optional[tuple[subprocess.Popen, Path]] = None, post: Optional[Callable] = None) -> int:
     """Fly, then (``vehicle``: the bundled vehicle and its ``vehicle.jsonl``) wait until that
@@ -88,38 +89,38 @@ def _run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], a
 
     if backend == "mavsdk":
         if fcfg.link.key_file:
-            raise _usage("link.key_file: MAVLink 2 signing is implemented for --backend pymavlink only")
+            raise usage_error("link.key_file: MAVLink 2 signing is implemented for --backend pymavlink only")
         from offboard.flight.mavsdk_backend import fly  # noqa: F811 - the same signature over MAVSDK
 
     if duration is not None and not duration > 0:
-        raise _usage(f"--duration: must be > 0, got {duration}")
+        raise usage_error(f"--duration: must be > 0, got {duration}")
     try:
         L.parse_url(url)
     except L.LinkUrlError as exc:
-        raise _usage(str(exc)) from None
-    with _Interrupt() as intr:
+        raise usage_error(str(exc)) from None
+    with Interrupt() as intr:
         try:
             tlog = {"tlog_path": Path(out) / "flight.tlog"} if (out and backend == "pymavlink") else {}
-            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=_log(quiet),
+            res = fly(fcfg, url, duration_s=duration, interrupt=intr, log=stderr_log(quiet),
                       progress_s=None if (quiet or as_json) else PROGRESS_S, **tlog)
         except FlightSetupError as exc:
-            raise _usage(str(exc)) from None
+            raise usage_error(str(exc)) from None
         down = None
         if vehicle is not None:  # the controller is done; the vehicle gets to land before it stops
             from offboard.flight.procs import wait_vehicle_down
 
             down = wait_vehicle_down(vehicle[1], res.flavour, give_up=lambda: intr.count > 1)
             stop_vehicle(vehicle[0])
-            _log(quiet)(f"vehicle: {down['end']}")
+            stderr_log(quiet)(f"vehicle: {down['end']}")
         # inside: a further Ctrl-C while the outputs are written is counted, not raised (they are
         # bounded, and the summary is always written)
         return _summarize(res, fcfg, intr, down, extra, out, title, as_json, backend, post)
 
 
-def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optional[dict], out: Optional[str],
+def _summarize(res, fcfg, intr: Interrupt, down: Optional[dict], extra: Optional[dict], out: Optional[str],
                title: str, as_json: bool, backend: str, post: Optional[Callable] = None) -> int:
     """The summary (figures, loop, modes, end) written and printed; the exit code."""
-    from offboard.flight.run import accepted, write_outputs
+    from offboard.flight.run import accepted
 
     fig = dict(res.figures)
     fig["wall_s"] = res.wall_s
@@ -149,8 +150,6 @@ def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optiona
     else:
         _print(fig)
     if out:
-        from offboard.cli.main import wrote
-
         wrote(Path(out))
     if res.exit_code != 0:
         print(f"offboard: failsafe: {res.reason}", file=sys.stderr)
@@ -159,17 +158,36 @@ def _summarize(res, fcfg, intr: _Interrupt, down: Optional[dict], extra: Optiona
     return EXIT_OK if fig["accepted"] and res.exit_code == 0 else EXIT_FAILED
 
 
+def write_outputs(res, out_dir: Path, title: str) -> list[str]:
+    """flight.csv (every cycle) and the plots (takeoff + fly cycles)."""
+    from offboard.flight.logio import write_csv
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(out_dir / "flight.csv", res.columns)
+    written = [str(out_dir / "flight.csv")]
+    try:
+        from offboard.lab.plots import write_plots
+
+        from offboard.lab.plots import flight_rows
+
+        sub = flight_rows(res.columns)
+        if len(sub["t"]):
+            written += [str(p) for p in write_plots(sub, out_dir, title)]
+    except RuntimeError as exc:
+        written.append(f"(no plots: {exc})")
+    return written
+
+
 def _print(fig: dict) -> None:
-    from offboard.cli.main import _fmt, _print_summary
 
     if fig.get("sim_s") is not None and "pos_rmse_m" in fig:
-        _print_summary(fig)
+        print_summary(fig)
     lp = fig["loop"]
-    print(f"  {'loop rate':<32} {_fmt(lp['rate_hz'])} Hz, {lp['cycles']} cycles, {lp.get('scheduling', '?')}")
-    print(f"  {'period jitter p50/p99/max':<32} {_fmt(lp['jitter_p50_ms'])} / {_fmt(lp['jitter_p99_ms'])} / "
-          f"{_fmt(lp['jitter_max_ms'])} ms")
+    print(f"  {'loop rate':<32} {fmt(lp['rate_hz'])} Hz, {lp['cycles']} cycles, {lp.get('scheduling', '?')}")
+    print(f"  {'period jitter p50/p99/max':<32} {fmt(lp['jitter_p50_ms'])} / {fmt(lp['jitter_p99_ms'])} / "
+          f"{fmt(lp['jitter_max_ms'])} ms")
     print(f"  {'missed deadlines':<32} {lp['missed_deadlines']}")
-    print(f"  {'latency p50/p99 (rx -> tx)':<32} {_fmt(lp['latency_p50_ms'])} / {_fmt(lp['latency_p99_ms'])} ms")
+    print(f"  {'latency p50/p99 (rx -> tx)':<32} {fmt(lp['latency_p50_ms'])} / {fmt(lp['latency_p99_ms'])} ms")
     rates = ", ".join(f"{k} {v:.0f}" for k, v in lp["rx_rates_hz"].items())
     print(f"  {'telemetry rates [Hz]':<32} {rates}")
     print(f"  {'modes':<32} " + " -> ".join(m["mode"] for m in fig["mode_changes"]))
@@ -185,9 +203,9 @@ def zenoh_overrides(endpoint: Optional[str]) -> list[str]:
     return ["bus.enabled=true", f"bus.endpoints.connect={json.dumps([endpoint])}"]
 
 
-def _check_bus(fcfg, backend: str) -> None:
+def check_bus(fcfg, backend: str) -> None:
     if fcfg.bus.enabled and backend != "pymavlink":
-        raise _usage("bus.enabled: the Zenoh bus runs with --backend pymavlink only")
+        raise usage_error("bus.enabled: the Zenoh bus runs with --backend pymavlink only")
 
 
 def key_overrides(args) -> list[str]:
@@ -199,39 +217,25 @@ def key_overrides(args) -> list[str]:
     from offboard.mavlink.signing import SigningError, load_key
 
     if getattr(args, "backend", "pymavlink") != "pymavlink":
-        raise _usage("--key-file: MAVLink 2 signing is implemented for --backend pymavlink only")
+        raise usage_error("--key-file: MAVLink 2 signing is implemented for --backend pymavlink only")
     try:
         load_key(path)
     except SigningError as exc:
-        raise _usage(str(exc)) from None
+        raise usage_error(str(exc)) from None
     return [f"link.key_file={json.dumps(str(path))}"]
 
 
 def cmd_fly(args) -> int:
-    from offboard.cli.main import out_dir
 
     out_dir(args.out)
     rt_sets = [] if args.realtime is None else [f"controller.realtime_priority={args.realtime}"]
-    fcfg = _load(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets)
-    _check_bus(fcfg, args.backend)
-    return _run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
+    fcfg = load_flight(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets)
+    check_bus(fcfg, args.backend)
+    return run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
                        backend=args.backend)
 
 
 # --- demo ------------------------------------------------------------------------------------
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
-
-
-# The demo's vehicle starts level and at rest on the ground (the preset's initial roll is the
-# paper's in-air initialisation error, meaningless for a take-off).
-DEMO_VEHICLE_SETS = ("sim.initial.rpy_deg=[0,0,0]", "sim.initial.pos_ned_m=[0,0,0]")
 
 
 def vehicle_command(port: int, autopilot: str, config: str, log_dir: Optional[Path] = None,
@@ -313,11 +317,11 @@ def realtime_priorities(choice: str, log, processes: int = 2) -> tuple[int, int]
     except ValueError:
         prio = -1
     if not 1 <= prio <= rt.PRIORITY_MAX:
-        raise _usage(f"--realtime {choice!r}: expected auto, off or a priority 1..{rt.PRIORITY_MAX}")
+        raise usage_error(f"--realtime {choice!r}: expected auto, off or a priority 1..{rt.PRIORITY_MAX}")
     try:
         rt.require(prio, "--realtime")
     except rt.RealtimeError as exc:
-        raise _usage(str(exc)) from None
+        raise usage_error(str(exc)) from None
     return prio, max(1, prio - 10)
 
 
@@ -328,7 +332,6 @@ DEMO_CONFIG = {"px4": "config/default.yaml", "ardupilot": "config/ardupilot.yaml
 
 
 def cmd_demo(args) -> int:
-    from offboard.cli.main import _resolve_config, out_dir
 
     out = out_dir(args.out)
 
@@ -337,39 +340,39 @@ def cmd_demo(args) -> int:
 
         return cmd_demo_sitl(args)
     if getattr(args, "physics", "sitl") != "sitl":
-        raise _usage("--physics bundled: only with --autopilot ardupilot-sitl (the bundled vehicle is bundled already)")
+        raise usage_error("--physics bundled: only with --autopilot ardupilot-sitl (the bundled vehicle is bundled already)")
     if args.autopilot == "px4-sitl":
         from offboard.cli.sitl import cmd_demo_px4_sitl
 
         return cmd_demo_px4_sitl(args)
     if args.sitl_binary:
-        raise _usage("--sitl-binary: only with --autopilot ardupilot-sitl or px4-sitl")
+        raise usage_error("--sitl-binary: only with --autopilot ardupilot-sitl or px4-sitl")
     if args.output == "position":
-        raise _usage("--output position: the bundled vehicle does not take SET_POSITION_TARGET_LOCAL_NED "
+        raise usage_error("--output position: the bundled vehicle does not take SET_POSITION_TARGET_LOCAL_NED "
                      "(the position baseline is the real autopilot's: --autopilot ardupilot-sitl or px4-sitl)")
     args.config = args.config or DEMO_CONFIG[args.autopilot]
     if args.backend == "mavsdk" and args.autopilot != "px4":
-        raise _usage("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
+        raise usage_error("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
     if args.backend == "mavsdk" and args.output == "torque":
-        raise _usage("--backend mavsdk: --output torque is not offered (use rates or attitude)")
+        raise usage_error("--backend mavsdk: --output torque is not offered (use rates or attitude)")
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={DEMO_RATE_HZ[args.output]:g}"]
     overrides += args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args)
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
         overrides.append("mission.set_guid_options=true")
-    fcfg = _load(args.config, overrides)
-    vehicle_sets = demo_vehicle_sets(args.overrides, _log(args.json))
+    fcfg = load_flight(args.config, overrides)
+    vehicle_sets = demo_vehicle_sets(args.overrides, stderr_log(args.json))
     if not any(o.split("=", 1)[0].strip() == "controller.rate_hz" for o in args.overrides):
-        preset_hz = _load(args.config, []).base.controller.rate_hz
+        preset_hz = load_flight(args.config, []).base.controller.rate_hz
         if preset_hz != fcfg.base.controller.rate_hz:
-            _log(args.json)(f"note: the demo flies --output {args.output} at {fcfg.base.controller.rate_hz:g} Hz, "
+            stderr_log(args.json)(f"note: the demo flies --output {args.output} at {fcfg.base.controller.rate_hz:g} Hz, "
                             f"not the preset's controller.rate_hz {preset_hz:g} Hz (--set controller.rate_hz=HZ "
                             f"chooses)")
-    _check_bus(fcfg, args.backend)
-    ctrl_prio, veh_prio = realtime_priorities(args.realtime, _log(args.json))
+    check_bus(fcfg, args.backend)
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, stderr_log(args.json))
     if ctrl_prio:
-        fcfg = _load(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
+        fcfg = load_flight(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
     port = free_udp_port()
-    cmd = vehicle_command(port, args.autopilot, str(_resolve_config(args.config)), out,
+    cmd = vehicle_command(port, args.autopilot, str(resolve_config(args.config)), out,
                           extra=vehicle_sets + (("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
                           + (("--key-file", str(args.key_file), "--require-signing") if args.key_file else ())
                           + (("--realtime", str(veh_prio)) if veh_prio else ()))
@@ -379,7 +382,7 @@ def cmd_demo(args) -> int:
         print(f"offboard: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     try:
-        return _run_flight(fcfg, f"udpin://127.0.0.1:{port}", args.duration, str(out), args.json,
+        return run_flight(fcfg, f"udpin://127.0.0.1:{port}", args.duration, str(out), args.json,
                            f"(demo, {args.autopilot}, {args.output})",
                            extra={"vehicle": info, "autopilot": args.autopilot}, backend=args.backend,
                            vehicle=(proc, out / "vehicle.jsonl"))
@@ -412,11 +415,10 @@ def add_realtime_arg(p) -> None:
 
 def add_subcommands(sub) -> None:
     """Add `fly` and `demo` to the `offboard` subparsers."""
-    from offboard.cli.main import _add_config_args
 
     f = sub.add_parser("fly", help="fly a MAVLink vehicle (PX4/ArduPilot SITL, real, or bundled)")
     f.add_argument("--url", required=True, help="link, e.g. udpin://0.0.0.0:14540 (pymavlink spellings too)")
-    _add_config_args(f)
+    add_config_args(f)
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default=None, help="folder for flight.csv, summary.json and plots")
     f.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
@@ -430,7 +432,7 @@ def add_subcommands(sub) -> None:
 
     d = sub.add_parser("demo", help="start the bundled vehicle (or ArduPilot's SITL) and fly the paper's "
                                     "trajectory over UDP")
-    _add_config_args(d, default=None)
+    add_config_args(d, default=None)
     d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; config/ardupilot.yaml "
                                                  "with --autopilot ardupilot; config/ardupilot-sitl.yaml with "
                                                  "--autopilot ardupilot-sitl; config/px4-sih.yaml with "

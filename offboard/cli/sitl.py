@@ -46,8 +46,9 @@ PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
 
 def cmd_demo_sitl(args) -> int:
     from offboard.lab import sitl as S
-    from offboard.cli.fly import (EXIT_FAILED, _check_bus, _load, _log, _run_flight, _usage, realtime_priorities,
-                                  zenoh_overrides)
+    from offboard.cli.common import EXIT_FAILED
+    from offboard.cli.fly import (check_bus as _check_bus, load_flight as _load, realtime_priorities,
+                                  run_flight as _run_flight, stderr_log as _log, usage_error as _usage, zenoh_overrides)
     from offboard.lab.sitl_ready import DEFAULT_TIMEOUT_S, NotReady, wait_ardupilot_ready
 
     if args.backend != "pymavlink":
@@ -140,7 +141,7 @@ class BundledPhysics:
     its ground truth in ``OUT/physics/physics.jsonl``."""
 
     def __init__(self, config: str, overrides: list, out: Path, log) -> None:
-        from offboard.cli.main import _resolve_config
+        from offboard.cli.common import resolve_config as _resolve_config
 
         self.config, self.overrides, self.out, self.log = config, list(overrides), out, log
         self.config_path = str(_resolve_config(config))  # the physics runs from any folder too
@@ -213,8 +214,9 @@ class BundledPhysics:
 
 def cmd_demo_px4_sitl(args) -> int:
     from offboard.lab import sitl as S
-    from offboard.cli.fly import (EXIT_FAILED, _check_bus, _load, _log, _run_flight, _usage, realtime_priorities,
-                                  zenoh_overrides)
+    from offboard.cli.common import EXIT_FAILED
+    from offboard.cli.fly import (check_bus as _check_bus, load_flight as _load, realtime_priorities,
+                                  run_flight as _run_flight, stderr_log as _log, usage_error as _usage, zenoh_overrides)
     from offboard.lab.sitl_ready import PX4_TIMEOUT_S, NotReady, wait_px4_ready
 
     if args.output not in PX4_SITL_DEMO_RATE_HZ:

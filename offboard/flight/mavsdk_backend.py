@@ -36,8 +36,8 @@ import numpy as np
 from offboard.mavlink import link as L
 from offboard.mavlink import modes
 from offboard.control.cascade import Cascade
-from offboard.flight.run import (TRACK_PHASES, CycleCommand, FlightResult, FlightSetupError, _figures, _Record,
-                             flight_time_axis, record_cycle)
+from offboard.flight.run import (TRACK_PHASES, CycleCommand, FlightResult, FlightSetupError, result_figures, Record,
+                                 flight_time_axis, record_cycle)
 from offboard.flight.params import FlightConfig
 from offboard.core.geometry import q_to_euler_rpy
 from offboard.flight.loop import Command, LoopStats, SafetyError, SafetyGuard, StaleWatch, VehicleClock
@@ -279,7 +279,7 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
     vclock = VehicleClock(cfg.controller.dt_max_s)
     stale = StaleWatch(sp.stale_after_s)
     cmds = _Commands(off, action, clock, log)
-    rec = _Record()
+    rec = Record()
     mode_changes: list[dict] = []
     last_mode: Optional[str] = None
     period = 1.0 / cfg.controller.rate_hz
@@ -348,7 +348,7 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
         await cmds.close()
     stats.missed = missed
     cols = flight_time_axis({c: np.asarray(v) for c, v in rec.columns.items()}, mission.fly_epoch_vehicle_s)
-    figures = _figures(cols, cfg)
+    figures = result_figures(cols, cfg)
     res = FlightResult(result_code, reason, figures, stats.as_dict(), mode_changes,
                        [{"t": round(t - t_start, 3), "phase": p.value} for t, p in mission.history],
                        cols, FLAVOUR, clock() - t_start)

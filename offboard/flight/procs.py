@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -133,3 +134,17 @@ def stop(proc: subprocess.Popen, first: int = signal.SIGTERM, timeout_s: float =
                 f.close()
             except OSError:
                 pass
+
+
+# The demo's vehicle starts level and at rest on the ground (the preset's initial roll is the
+# paper's in-air initialisation error, meaningless for a take-off).
+DEMO_VEHICLE_SETS = ("sim.initial.rpy_deg=[0,0,0]", "sim.initial.pos_ned_m=[0,0,0]")
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()

@@ -22,11 +22,13 @@ from offboard.control.attitude import manifold_bandwidth_rad_s
 from offboard.control.cascade import Cascade
 from offboard.flight.params import FlightConfig
 from offboard.flight.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, SaturationWatch, Scheduler,
-                           StaleWatch, StreamSupervisor, VehicleClock)
+                                  StaleWatch, StreamSupervisor, VehicleClock)
 from offboard.core.metrics import flight_figures
 from offboard.flight.mission import PHASE_CODE, Ack, Mission, Observation, Phase, Setpoint
 from offboard.core.geometry import yaw_of_q
 from offboard.flight.outputs import ENCODERS, command_of, ground_command, idle_command, torque_authority_nm
+from offboard.flight.setup import (FlightSetupError, VehicleChanges, angle_boost_off, firmware_version,
+                                   hover_from_params, px4_torque_check, request_streams, thrust_semantics)
 from offboard.flight.rt import RealtimeError, policy_name, realtime
 from offboard.flight.rt import require as require_realtime
 from offboard.core.trajectory import make_trajectory
@@ -36,20 +38,8 @@ from offboard.core.types import ControlOutput, Reference
 # Table 3's 38 rad/s made the bundled PX4-like rate loop oscillate by +-13 deg, 7.7 flies)
 RATE_LOOP_BANDWIDTH_RAD_S = 12.0
 
-# message ids (common.xml)
-MSG_ATTITUDE = 30
-MSG_ATTITUDE_QUATERNION = 31
-MSG_LOCAL_POSITION_NED = 32
-MSG_AUTOPILOT_VERSION = 148
-MSG_EXTENDED_SYS_STATE = 245
-MSG_NAMES = {MSG_ATTITUDE: "ATTITUDE", MSG_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
-             MSG_LOCAL_POSITION_NED: "LOCAL_POSITION_NED", MSG_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE"}
 
 TRACK_PHASES = (Phase.TAKEOFF, Phase.FLY)
-
-
-class FlightSetupError(Exception):
-    """No vehicle, bad URL, or a vehicle set up so that the flight must not start (one line)."""
 
 
 @dataclass
@@ -124,7 +114,7 @@ class FlightResult:
     wall_s: float = 0.0
 
 
-class _Record:
+class Record:
     def __init__(self) -> None:
         self.columns: dict[str, list] = {}
 
@@ -200,15 +190,15 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
         changes = VehicleChanges()
         try:
             try:
-                version = _firmware_version(link, flavour, log)
+                version = firmware_version(link, flavour, log)
                 if flavour == "px4" and output == "torque":
-                    _px4_torque_check(version, log)
-                guid_thrust = _thrust_semantics(link, flavour, output, mp.set_guid_options, version, changes, log)
+                    px4_torque_check(version, log)
+                guid_thrust = thrust_semantics(link, flavour, output, mp.set_guid_options, version, changes, log)
                 if flavour == "ardupilot" and mp.disable_angle_boost and output != "position":
-                    _angle_boost_off(link, changes, log)
+                    angle_boost_off(link, changes, log)
                 if mp.hover_throttle_param:
-                    cfg = _hover_from_params(link, flavour, cfg, log)
-                requested = _request_streams(link, lp, cfg, changes, log) if lp.request_intervals else {}
+                    cfg = hover_from_params(link, flavour, cfg, log)
+                requested = request_streams(link, lp, cfg, changes, log) if lp.request_intervals else {}
             except L.LinkError as exc:
                 raise FlightSetupError(str(exc)) from None
             streams[0] = StreamSupervisor(requested)
@@ -270,158 +260,6 @@ def _link_fault(link, agg, reboots0: int) -> Optional[str]:
     return None
 
 
-@dataclass
-class VehicleChanges:
-    """What the flight changed on the vehicle (parameters, message intervals), so that it can
-    be put back when the flight ends (``mission.restore_on_exit``)."""
-
-    params: dict = field(default_factory=dict)  # name -> (value found, value set)
-    intervals: dict = field(default_factory=dict)  # message id -> interval found [us] (0: default)
-
-    def set_param(self, link, name: str, found: float, value: float, log) -> None:
-        link.param_set(name, value, timeout_s=2.0)
-        self.params.setdefault(name, (found, value))
-        self.params[name] = (self.params[name][0], value)
-        log(f"set {name} {_num(found)} -> {_num(value)}")
-
-    def undo(self, link, restore: bool, log) -> None:
-        if not self.params and not self.intervals:
-            return
-        what = [f"{n} {_num(v)} -> {_num(old)}" for n, (old, v) in self.params.items()]
-        names = ", ".join(MSG_NAMES.get(m, str(m)) for m in self.intervals)
-        if not restore:
-            kept = [f"{n} = {_num(v)}" for n, (_old, v) in self.params.items()]
-            log(f"kept on the vehicle (mission.restore_on_exit is false): {', '.join(kept + ([f'intervals of {names}'] if names else []))}")
-            return
-        failed = []  # bounded: at most about 1 s a parameter and 0.4 s an interval on a lossy link
-        for name, (old, _v) in self.params.items():
-            try:
-                link.param_set(name, old, timeout_s=1.0)
-            except L.LinkError:
-                failed.append(name)
-        for mid, interval_us in self.intervals.items():
-            try:
-                link.command(L.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, float(interval_us)), timeout_s=0.4, retries=1)
-            except L.LinkError:
-                failed.append(MSG_NAMES.get(mid, str(mid)))
-        line = "restored on the vehicle: " + ", ".join(what + ([f"message intervals of {names}"] if names else []))
-        log(line + (f" (no answer for {', '.join(failed)}: still changed)" if failed else ""))
-
-
-def _num(v: float) -> str:
-    return f"{int(v)}" if float(v).is_integer() else f"{v:g}"
-
-
-def _firmware_version(link, flavour, log) -> Optional[tuple[int, int, int]]:
-    """(major, minor, patch) of the autopilot's AUTOPILOT_VERSION.flight_sw_version, or None."""
-    m = link.fetch_message(L.MAV_CMD_REQUEST_MESSAGE, (MSG_AUTOPILOT_VERSION,), "AUTOPILOT_VERSION", 1.5)
-    if m is None or not m.flight_sw_version:
-        return None
-    v = int(m.flight_sw_version)
-    version = (v >> 24 & 0xFF, v >> 16 & 0xFF, v >> 8 & 0xFF)
-    log(f"firmware {'ArduPilot' if flavour == 'ardupilot' else 'PX4'} {'.'.join(map(str, version))}")
-    return version
-
-
-PX4_ACTUATOR_CONTROLS_REMOVED = (1, 14)  # the release that dropped SET_ACTUATOR_CONTROL_TARGET
-
-
-def _px4_torque_check(version: Optional[tuple[int, int, int]], log) -> None:
-    """The torque output is SET_ACTUATOR_CONTROL_TARGET, which PX4 ignores since 1.14
-    (docs/autopilots.md): refuse it before anything is armed when the vehicle says it runs
-    1.14 or newer; an unknown version is flown with a warning (the bundled vehicle reports
-    1.13.3, the last release that took it)."""
-    if version is None:
-        log("warning: no AUTOPILOT_VERSION: if this PX4 is 1.14 or newer it ignores SET_ACTUATOR_CONTROL_TARGET "
-            "(the torque output) and the vehicle will not fly")
-        return
-    if version[:2] >= PX4_ACTUATOR_CONTROLS_REMOVED:
-        removed = ".".join(map(str, PX4_ACTUATOR_CONTROLS_REMOVED))
-        raise FlightSetupError(f"PX4 {'.'.join(map(str, version))} does not take SET_ACTUATOR_CONTROL_TARGET "
-                               f"(the torque output; removed in PX4 {removed}): fly it with --output rates or "
-                               f"--output attitude")
-
-
-def _thrust_semantics(link, flavour, output, allow_set, version, changes: VehicleChanges, log) -> bool:
-    """ArduPilot: SET_ATTITUDE_TARGET.thrust is thrust only with GUID_OPTIONS bit 3 (8);
-    read it, set it when allowed, refuse to fly otherwise (docs/autopilots.md). ArduCopter
-    before 4.1 has no GUID_OPTIONS: thrust is always a climb rate there."""
-    if flavour != "ardupilot" or output in ("torque", "position"):
-        return False
-    bit = L.GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST
-    try:
-        value = int(link.param_get("GUID_OPTIONS", timeout_s=2.0))
-    except L.LinkTimeout:
-        if version is not None and version[:2] < (4, 1):
-            raise FlightSetupError(
-                f"ArduCopter {'.'.join(map(str, version))} is too old: it has no GUID_OPTIONS (added in 4.1), "
-                f"so SET_ATTITUDE_TARGET.thrust is always a climb rate; update the firmware to 4.1 or newer") from None
-        raise FlightSetupError("ArduPilot did not answer for GUID_OPTIONS within 2 s (firmware older than "
-                               "ArduCopter 4.1 has none): cannot tell whether SET_ATTITUDE_TARGET.thrust means "
-                               "thrust or climb rate") from None
-    if value & bit:
-        return True
-    if not allow_set:
-        raise FlightSetupError(f"ArduPilot GUID_OPTIONS = {value}: bit 3 (8) is clear, so thrust would be "
-                               f"read as climb rate; set it, or allow it with --set mission.set_guid_options=true")
-    changes.set_param(link, "GUID_OPTIONS", value, value | bit, log)
-    return True
-
-
-def _angle_boost_off(link, changes: VehicleChanges, log) -> None:
-    """ArduCopter multiplies SET_ATTITUDE_TARGET.thrust by 1/cos(tilt) when ATC_ANGLE_BOOST is
-    on (AC_AttitudeControl_Multi::get_throttle_boosted); the controller already asks for the
-    thrust the tilt needs, so the boost is switched off for the flight."""
-    try:
-        boost = float(link.param_get("ATC_ANGLE_BOOST", timeout_s=2.0))
-    except L.LinkTimeout:
-        log("warning: no ATC_ANGLE_BOOST: if the angle boost is on, thrust in a tilt is 1/cos(tilt) too high")
-        return
-    if boost != 0.0:
-        changes.set_param(link, "ATC_ANGLE_BOOST", boost, 0.0, log)
-
-
-def _request_streams(link, lp, cfg, changes: VehicleChanges, log) -> dict:
-    """SET_MESSAGE_INTERVAL for what the loop needs; the intervals found first are kept in
-    ``changes``. ATTITUDE (30) stands in when ATTITUDE_QUATERNION (31) is refused. Returns
-    the supervised streams: name -> (message id, Hz)."""
-    hz = lp.state_rate_hz or min(cfg.controller.rate_hz, 250.0)
-    streams: dict = {}
-    for mid, rate, alt in ((MSG_ATTITUDE_QUATERNION, hz, MSG_ATTITUDE), (MSG_LOCAL_POSITION_NED, hz, None),
-                           (MSG_EXTENDED_SYS_STATE, 5.0, None)):
-        for m in (mid, alt):
-            if m is None:
-                break
-            found = link.get_message_interval_us(m, timeout_s=0.5)
-            try:
-                res = link.set_message_interval(m, rate, timeout_s=1.0)
-            except L.LinkTimeout:
-                log(f"warning: no ACK for SET_MESSAGE_INTERVAL {MSG_NAMES[m]} ({m})")
-                res = None
-            if res == L.MAV_RESULT_ACCEPTED or res is None:
-                changes.intervals.setdefault(m, 0 if found is None else found)
-                if m != MSG_EXTENDED_SYS_STATE:
-                    streams[MSG_NAMES[m]] = (m, rate)
-                break
-            log(f"warning: SET_MESSAGE_INTERVAL {MSG_NAMES[m]} ({m}) at {rate:g} Hz refused (MAV_RESULT {res})"
-                + (f": asking for {MSG_NAMES[alt]} ({alt}) instead" if m == mid and alt is not None else ""))
-    return streams
-
-
-def _hover_from_params(link, flavour, cfg, log):
-    name = "MPC_THR_HOVER" if flavour == "px4" else "MOT_THST_HOVER"
-    try:
-        h = float(link.param_get(name, timeout_s=2.0))
-    except L.LinkTimeout:
-        log(f"warning: no {name}; hover throttle from the config")
-        return cfg
-    if not 0.0 < h < 1.0:
-        log(f"warning: {name} = {h} ignored")
-        return cfg
-    log(f"hover throttle {name} = {h:g}")
-    return replace(cfg, vehicle=replace(cfg.vehicle, hover_throttle=h))
-
-
 def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
          clock, interrupt, log, t_start, bus=None, streams: Optional[StreamSupervisor] = None,
          progress_s: Optional[float] = None) -> FlightResult:
@@ -442,7 +280,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     satwatch = SaturationWatch(sp.saturation_window_s, sp.saturation_fraction_max)
     sat_reason: Optional[str] = None
     reboots0 = agg.counters.reboots
-    rec = _Record()
+    rec = Record()
     mode_changes: list[dict] = []
     last_mode: Optional[str] = None
 
@@ -554,7 +392,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
         bus.finish(k, clock() - t_start, mission.phase.value, agg.armed, agg.mode, mission, stats, sched.missed,
                    result_code, reason)
     cols = flight_time_axis({k: np.asarray(v) for k, v in rec.columns.items()}, mission.fly_epoch_vehicle_s)
-    figures = _figures(cols, cfg)
+    figures = result_figures(cols, cfg)
     loop = stats.as_dict()
     loop["telemetry"] = vars(agg.counters)  # what the aggregator rejected, and why
     loop["telemetry"]["streams"] = streams.as_dict(clock())  # per stream: rate, longest gap, re-requests
@@ -597,7 +435,7 @@ def flight_time_axis(cols: dict, fly0: Optional[float]) -> dict:
     return {**cols, "t": tv - fly0}
 
 
-def record_cycle(rec: _Record, *, wall, tick, act, state, new_state, fly0, dt, out, cmd, work_ms,
+def record_cycle(rec: Record, *, wall, tick, act, state, new_state, fly0, dt, out, cmd, work_ms,
                  latency_ms) -> None:
     """One row of flight.csv (shared by the pymavlink and the MAVSDK runners)."""
     o, ref = out, act.reference
@@ -642,7 +480,7 @@ def _nan_command() -> Command:
     return Command(n, np.full(4, np.nan), math.nan, n, math.nan)
 
 
-def _figures(cols: dict, cfg) -> dict:
+def result_figures(cols: dict, cfg) -> dict:
     """The figures of ``simulate`` over the FLY phase's fresh cycles (t = trajectory clock)."""
     if not cols:
         return {}
@@ -684,21 +522,3 @@ def accepted(figures: dict, cfg, reason: str) -> bool:
                 and figures["att_err_max_settled"] <= acc.att_err_max_settled_max)
 
 
-def write_outputs(res: FlightResult, out_dir: Path, title: str) -> list[str]:
-    """flight.csv (every cycle) and the plots (takeoff + fly cycles)."""
-    from offboard.flight.logio import write_csv
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_csv(out_dir / "flight.csv", res.columns)
-    written = [str(out_dir / "flight.csv")]
-    try:
-        from offboard.lab.plots import write_plots
-
-        from offboard.lab.plots import flight_rows
-
-        sub = flight_rows(res.columns)
-        if len(sub["t"]):
-            written += [str(p) for p in write_plots(sub, out_dir, title)]
-    except RuntimeError as exc:
-        written.append(f"(no plots: {exc})")
-    return written
