@@ -174,6 +174,27 @@ class Session:
         elif ty == "SYS_STATUS":
             self.sys_status.append((t, m))
 
+    def stream_attitude_target(self, mask: int, q_wxyz, rates_rad_s, thrust: float, warmup_s: float,
+                               window_s: float) -> tuple[float, float]:
+        """SET_ATTITUDE_TARGET at 25 Hz while pumping: ``warmup_s`` first, then a window of
+        ``window_s`` whose (start, end) it returns."""
+        state = {"next": 0.0}
+
+        def send(now: float) -> None:
+            if now >= state["next"]:
+                self.mav.set_attitude_target_send(int((now * 1000) % 2**32), self.target[0], self.target[1], mask,
+                                                  q_wxyz, *rates_rad_s, thrust)
+                state["next"] = now + 0.04
+
+        self._on_tick = send
+        try:
+            self.pump(warmup_s)
+            t0 = self.now()
+            self.pump(window_s)
+            return t0, self.now()
+        finally:
+            self._on_tick = None
+
     def pump(self, seconds: float, until: Optional[Callable[[], bool]] = None) -> bool:
         """Read for ``seconds`` (or until ``until()``), sending our HEARTBEAT at 1 Hz and
         calling the tick hook (setpoint streams) in between."""
@@ -397,22 +418,7 @@ def _attitude_target(s: Session) -> dict:
         t1 = s.now()
         named0 = dict(s.named)
         base85 = s.rate("POSITION_TARGET_LOCAL_NED", t0, t1)
-        state = {"next": 0.0}
-
-        def send(now: float, mask: int = mask) -> None:
-            if now >= state["next"]:
-                s.mav.set_attitude_target_send(int((now * 1000) % 2**32), s.target[0], s.target[1], mask, q_sent,
-                                               *SENT_RATES, 0.5)
-                state["next"] = now + 0.04
-
-        s._on_tick = send
-        try:
-            s.pump(0.5)
-            t2 = s.now()
-            s.pump(1.0)
-            t3 = s.now()
-        finally:
-            s._on_tick = None
+        t2, t3 = s.stream_attitude_target(mask, q_sent, SENT_RATES, 0.5, warmup_s=0.5, window_s=1.0)
         s.pump(0.3)  # counters sent soon after a change
         during85 = s.rate("POSITION_TARGET_LOCAL_NED", t2, t3)
         echo = s.latest.get("ATTITUDE_TARGET") if s.rate("ATTITUDE_TARGET", t2, t3) > 0 else None

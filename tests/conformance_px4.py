@@ -156,22 +156,7 @@ def _offboard_signal(s: C.Session) -> dict:
     out: dict = {"offboard_ack": s.set_mode("OFFBOARD")}
     q = C._q_from_rpy(0.0, 0.0, 0.0)
     for mask in SIGNAL_MASKS:
-        state = {"next": 0.0}
-
-        def send(now: float, mask: int = mask) -> None:
-            if now >= state["next"]:
-                s.mav.set_attitude_target_send(int((now * 1000) % 2**32), s.target[0], s.target[1], mask, q,
-                                               0.0, 0.0, 0.0, 0.0)
-                state["next"] = now + 0.04
-
-        s._on_tick = send
-        try:
-            s.pump(1.5)
-            t0 = s.now()
-            s.pump(1.0)
-            t1 = s.now()
-        finally:
-            s._on_tick = None
+        t0, t1 = s.stream_attitude_target(mask, q, (0.0, 0.0, 0.0), 0.0, warmup_s=1.5, window_s=1.0)
         t2 = s.now()
         s.pump(2.0)
         out[str(mask)] = {"signal": prearm_ok(s, t0, t1), "after_silence": prearm_ok(s, t2 + 1.5, s.now())}

@@ -8,7 +8,6 @@ import json
 import math
 import os
 import selectors
-import socket
 import subprocess
 import sys
 import time
@@ -18,16 +17,12 @@ from typing import Callable, Optional
 
 import pytest
 
+from offboard.flight.procs import free_udp_port  # noqa: F401 (tests import it from conftest)
+
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere
 
 REPO = Path(__file__).resolve().parents[1]
 READY_TIMEOUT_S = 20.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -250,21 +245,20 @@ class SitlVehicle:
     process: object  # offboard.lab.sitl.SitlProcess
 
 
-def _ardupilot_sitl(binary, keep_dir: Path):
-    """ArduCopter SITL (offboard.lab.sitl.ArduPilotSitl) started in a fresh folder with a free
-    instance, waited for until ready to arm (offboard.lab.sitl_ready), always stopped; its folder
-    (console log, logs/) is kept under ``keep_dir``."""
-    from offboard.lab.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
-    from offboard.lab.sitl_ready import NotReady, wait_ardupilot_ready
+def _ready(sitl, wait, keep_dir: Path):
+    """``sitl`` (offboard.lab.sitl.ArduPilotSitl or Px4Sitl) started in a fresh folder with a
+    free instance, ``wait(url)`` (offboard.lab.sitl_ready) until ready to arm, always stopped;
+    its folder (console log, logs/) is kept under ``keep_dir``."""
+    from offboard.lab.sitl import SitlError
+    from offboard.lab.sitl_ready import NotReady
 
-    sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
     try:
         proc = sitl.start()  # stopped again by start() itself when it fails
     except SitlError as exc:
         pytest.fail(str(exc), pytrace=False)
     try:
         try:
-            ready = wait_ardupilot_ready(proc.url, SITL_READY_TIMEOUT_S)
+            ready = wait(proc.url)
         except NotReady as exc:
             pytest.fail(str(exc), pytrace=False)
         yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
@@ -274,6 +268,15 @@ def _ardupilot_sitl(binary, keep_dir: Path):
             proc.copy_to(keep_dir)
         finally:
             proc.remove_folder()
+
+
+def _ardupilot_sitl(binary, keep_dir: Path):
+    """ArduCopter SITL (offboard.lab.sitl.ArduPilotSitl), ready to arm in GUIDED (``_ready``)."""
+    from offboard.lab.sitl import ArduPilotSitl, ArduPilotSitlConfig
+    from offboard.lab.sitl_ready import wait_ardupilot_ready
+
+    sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
+    yield from _ready(sitl, lambda url: wait_ardupilot_ready(url, SITL_READY_TIMEOUT_S), keep_dir)
 
 
 @pytest.fixture
@@ -305,23 +308,9 @@ def px4_sitl(px4_sitl_binary, tmp_path):
     can arm (offboard.lab.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
     with the ulog) is kept under the test's tmp_path/sitl."""
     from offboard.cli.sitl import PX4_RIG_PARAMS
-    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig, SitlError
-    from offboard.lab.sitl_ready import NotReady, wait_px4_ready
+    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig
+    from offboard.lab.sitl_ready import wait_px4_ready
 
     sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
-    try:
-        proc = sitl.start()  # stopped again by start() itself when it fails
-    except SitlError as exc:
-        pytest.fail(str(exc), pytrace=False)
-    try:
-        try:
-            ready = wait_px4_ready(proc.url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS)
-        except NotReady as exc:
-            pytest.fail(str(exc), pytrace=False)
-        yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
-    finally:
-        sitl.stop()
-        try:
-            proc.copy_to(tmp_path / "sitl")
-        finally:
-            proc.remove_folder()
+    yield from _ready(sitl, lambda url: wait_px4_ready(url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS),
+                      tmp_path / "sitl")

@@ -17,6 +17,7 @@ import pytest
 
 from offboard.mavlink import link as L
 from offboard.mavlink import modes
+from offboard.flight.procs import free_udp_port
 from offboard.core.geometry import q_from_axis_angle, q_from_euler_rpy
 
 # the dialect the link itself encodes with, used here as an independent decoder/encoder
@@ -60,15 +61,6 @@ def as_msg(vehicle: Vehicle, msg):
     out = L.Codec().parse(vehicle.frame(msg))
     assert len(out) == 1
     return out[0]
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
 
 
 def free_tcp_port() -> int:
