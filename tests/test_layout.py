@@ -183,3 +183,12 @@ def test_the_top_level_holds_packages_and_entry_modules():
     assert modules <= TOP_LEVEL_MODULES, sorted(modules - TOP_LEVEL_MODULES)
     packages = {p.name for p in top.iterdir() if (p / "__init__.py").is_file()}
     assert packages == {"core", "control", "mavlink", "flight", "bus", "lab", "cli"}
+
+
+def test_the_wheel_lists_every_package():
+    """pyproject's explicit package list names every package of the tree (a missing one would
+    leave its modules out of the wheel; tests/test_packaging.py runs the built wheel)."""
+    tomllib = pytest.importorskip("tomllib")
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    tree = {".".join(p.parent.relative_to(REPO).parts) for root in ROOTS for p in (REPO / root).rglob("__init__.py")}
+    assert tree <= listed, sorted(tree - listed)

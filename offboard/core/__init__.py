@@ -1,0 +1,1 @@
+"""The pure core: geometry, parameter sets, types, trajectories, allocation, figures (no I/O)."""

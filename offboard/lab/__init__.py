@@ -1,0 +1,2 @@
+"""The lab: the controllers compared, the scenarios, tuning, faults, the lossy relay, plots and
+the SITL harness."""
