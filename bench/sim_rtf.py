@@ -65,7 +65,7 @@ def closed_loop(path: str, overrides: list, duration_s: float, reference: bool, 
     cfg = load_config(path, overrides)
     ctrl = None
     if controller is not None:
-        from offboard.compare import make_controller
+        from offboard.lab.compare import make_controller
 
         ctrl = make_controller(controller, cfg)
     t0 = time.perf_counter()

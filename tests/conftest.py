@@ -8,7 +8,6 @@ import json
 import math
 import os
 import selectors
-import socket
 import subprocess
 import sys
 import time
@@ -18,16 +17,12 @@ from typing import Callable, Optional
 
 import pytest
 
+from offboard.flight.procs import free_udp_port  # noqa: F401 (tests import it from conftest)
+
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere
 
 REPO = Path(__file__).resolve().parents[1]
 READY_TIMEOUT_S = 20.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -192,7 +187,7 @@ def finite(*xs: float) -> bool:
 
 def free_tcp_endpoint() -> str:
     """A Zenoh endpoint on a free loopback TCP port."""
-    from offboard.fleet import free_tcp_port
+    from offboard.cli.fleet import free_tcp_port
 
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
@@ -200,7 +195,7 @@ def free_tcp_endpoint() -> str:
 @pytest.fixture
 def router():
     """A Zenoh router session listening on a free loopback port (its endpoint), always closed."""
-    from offboard.bus import open_router
+    from offboard.bus.zenoh_bus import open_router
 
     ep = free_tcp_endpoint()
     r = open_router([ep])
@@ -220,9 +215,9 @@ def in_ci() -> bool:
 
 
 def require_sitl_binary(autopilot: str = "ardupilot"):
-    """The SITL binary (offboard.sitl.find_binary); missing: a failure in CI (CI=true), where
+    """The SITL binary (offboard.lab.sitl.find_binary); missing: a failure in CI (CI=true), where
     ../shared/sitl is part of the checkout, a skip with one reason line elsewhere."""
-    from offboard.sitl import SitlNotFound, find_binary
+    from offboard.lab.sitl import SitlNotFound, find_binary
 
     try:
         return find_binary(autopilot)
@@ -246,25 +241,24 @@ class SitlVehicle:
     instance: int
     folder: Path
     pid: int
-    readiness: object  # offboard.sitl_ready.Readiness or Px4Readiness
-    process: object  # offboard.sitl.SitlProcess
+    readiness: object  # offboard.lab.sitl_ready.Readiness or Px4Readiness
+    process: object  # offboard.lab.sitl.SitlProcess
 
 
-def _ardupilot_sitl(binary, keep_dir: Path):
-    """ArduCopter SITL (offboard.sitl.ArduPilotSitl) started in a fresh folder with a free
-    instance, waited for until ready to arm (offboard.sitl_ready), always stopped; its folder
-    (console log, logs/) is kept under ``keep_dir``."""
-    from offboard.sitl import ArduPilotSitl, ArduPilotSitlConfig, SitlError
-    from offboard.sitl_ready import NotReady, wait_ardupilot_ready
+def _ready(sitl, wait, keep_dir: Path):
+    """``sitl`` (offboard.lab.sitl.ArduPilotSitl or Px4Sitl) started in a fresh folder with a
+    free instance, ``wait(url)`` (offboard.lab.sitl_ready) until ready to arm, always stopped;
+    its folder (console log, logs/) is kept under ``keep_dir``."""
+    from offboard.lab.sitl import SitlError
+    from offboard.lab.sitl_ready import NotReady
 
-    sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
     try:
         proc = sitl.start()  # stopped again by start() itself when it fails
     except SitlError as exc:
         pytest.fail(str(exc), pytrace=False)
     try:
         try:
-            ready = wait_ardupilot_ready(proc.url, SITL_READY_TIMEOUT_S)
+            ready = wait(proc.url)
         except NotReady as exc:
             pytest.fail(str(exc), pytrace=False)
         yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
@@ -274,6 +268,15 @@ def _ardupilot_sitl(binary, keep_dir: Path):
             proc.copy_to(keep_dir)
         finally:
             proc.remove_folder()
+
+
+def _ardupilot_sitl(binary, keep_dir: Path):
+    """ArduCopter SITL (offboard.lab.sitl.ArduPilotSitl), ready to arm in GUIDED (``_ready``)."""
+    from offboard.lab.sitl import ArduPilotSitl, ArduPilotSitlConfig
+    from offboard.lab.sitl_ready import wait_ardupilot_ready
+
+    sitl = ArduPilotSitl(ArduPilotSitlConfig(binary.path))
+    yield from _ready(sitl, lambda url: wait_ardupilot_ready(url, SITL_READY_TIMEOUT_S), keep_dir)
 
 
 @pytest.fixture
@@ -300,28 +303,14 @@ PX4_READY_TIMEOUT_S = 40.0  # a fresh PX4 SIH can arm about 6 s after start
 
 @pytest.fixture
 def px4_sitl(px4_sitl_binary, tmp_path):
-    """PX4 SITL (offboard.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
-    given the rig's estimator tuning (offboard.cli_sitl.PX4_RIG_PARAMS) and waited for until it
-    can arm (offboard.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
+    """PX4 SITL (offboard.lab.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
+    given the rig's estimator tuning (offboard.cli.sitl.PX4_RIG_PARAMS) and waited for until it
+    can arm (offboard.lab.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
     with the ulog) is kept under the test's tmp_path/sitl."""
-    from offboard.cli_sitl import PX4_RIG_PARAMS
-    from offboard.sitl import Px4Sitl, Px4SitlConfig, SitlError
-    from offboard.sitl_ready import NotReady, wait_px4_ready
+    from offboard.cli.sitl import PX4_RIG_PARAMS
+    from offboard.lab.sitl import Px4Sitl, Px4SitlConfig
+    from offboard.lab.sitl_ready import wait_px4_ready
 
     sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
-    try:
-        proc = sitl.start()  # stopped again by start() itself when it fails
-    except SitlError as exc:
-        pytest.fail(str(exc), pytrace=False)
-    try:
-        try:
-            ready = wait_px4_ready(proc.url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS)
-        except NotReady as exc:
-            pytest.fail(str(exc), pytrace=False)
-        yield SitlVehicle(proc.url, proc.mavlink_port, proc.instance, proc.folder, proc.pid, ready, proc)
-    finally:
-        sitl.stop()
-        try:
-            proc.copy_to(tmp_path / "sitl")
-        finally:
-            proc.remove_folder()
+    yield from _ready(sitl, lambda url: wait_px4_ready(url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS),
+                      tmp_path / "sitl")

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from offboard.allocation import LAYOUTS, allocation_matrix
+from offboard.core.allocation import LAYOUTS, allocation_matrix
 from offboard.config import load_config
 from sim_bridge import ardupilot_json as J
 
@@ -192,7 +192,7 @@ def test_declination_of_the_sitl_home_is_preset():
     then moved it by the 1.2 deg still left (the attitude error peak of a default-preset
     flight, 0.0115 > 0.01). The value is the one COMPASS_AUTODEC set at the SITL's home in a
     flight's dataflash log (PARM COMPASS_DEC 0.2233572), i.e. AP_Declination's at that place."""
-    from offboard.sitl import ARDUPILOT_HOME
+    from offboard.lab.sitl import ARDUPILOT_HOME
 
     assert ARDUPILOT_HOME.startswith("-35.363261,149.165230,")
     for config in ("default.yaml", "x500.yaml"):
@@ -202,7 +202,7 @@ def test_declination_of_the_sitl_home_is_preset():
 
 def test_demo_parm_path_is_absolute(tmp_path, monkeypatch):
     """The firmware runs in its own folder: a relative --out must still name its .parm file."""
-    from offboard.cli_sitl import BundledPhysics
+    from offboard.cli.sitl import BundledPhysics
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "rel").mkdir()

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from offboard import compare as cmp
-from offboard.cli import main
+from offboard.lab import compare as cmp
+from offboard.lab import monte_carlo as MC
+from offboard.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios.yaml"
@@ -60,7 +61,7 @@ def test_cli_table_has_every_scenario_controller_cell(tmp_path, capsys):
 def test_monte_carlo_stats_and_progress(capsys):
     sset = cmp.load_scenarios(SCENARIOS)
     bar = cmp.progress_bar(label="mc")
-    mc = cmp.monte_carlo(sset, 2, ["abc_aftsmc", "geometric"], "paper", duration_s=2.0, seed=1, jobs=1, progress=bar)
+    mc = MC.monte_carlo(sset, 2, ["abc_aftsmc", "geometric"], "paper", duration_s=2.0, seed=1, jobs=1, progress=bar)
     assert set(mc["stats"]) == {"abc_aftsmc", "geometric"}
     for s in mc["stats"].values():
         assert s["runs"] == 2 and 0.0 <= s["success_rate"] <= 1.0
@@ -70,7 +71,7 @@ def test_monte_carlo_stats_and_progress(capsys):
     assert len(r0) == 2
     err = capsys.readouterr().err
     assert "mc [" in err and "4/4" in err
-    again = cmp.monte_carlo(sset, 2, ["abc_aftsmc"], "paper", duration_s=2.0, seed=1, jobs=1)
+    again = MC.monte_carlo(sset, 2, ["abc_aftsmc"], "paper", duration_s=2.0, seed=1, jobs=1)
     assert [r["pos_rmse_settled_m"] for r in again["rows"]] == [r["pos_rmse_settled_m"] for r in mc["rows"]
                                                                 if r["controller"] == "abc_aftsmc"]
 

@@ -143,17 +143,18 @@ def test_monte_carlo_figures_fast_and_batched_equal_reference(monkeypatch):
     the plants batched (``run_tasks_batch``), and on the reference integrator."""
     import dataclasses
 
-    import offboard.compare as cmp
+    import offboard.lab.compare as cmp
+    import offboard.lab.monte_carlo as MC
 
     sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
     args = (sset, 2, ["abc_aftsmc", "geometric"], "paper")
-    fast = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)  # 4 flights: below the batch size
-    monkeypatch.setattr(cmp, "BATCH_MIN_FLIGHTS", 1)
-    batched = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
-    monkeypatch.setattr(cmp, "BATCH_MIN_FLIGHTS", 10**9)
+    fast = MC.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)  # 4 flights: below the batch size
+    monkeypatch.setattr(MC, "BATCH_MIN_FLIGHTS", 1)
+    batched = MC.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
+    monkeypatch.setattr(MC, "BATCH_MIN_FLIGHTS", 10**9)
     plain = cmp.run_task
     monkeypatch.setattr(cmp, "run_task", lambda task: plain(dataclasses.replace(task, reference=True)))
-    ref = cmp.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
+    ref = MC.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)
     assert fast["stats"] == batched["stats"] == ref["stats"]
     rows = [[_without_wall(r) for r in mc["rows"]] for mc in (fast, batched, ref)]
     assert rows[0] == rows[1] == rows[2]
@@ -164,7 +165,7 @@ def test_closed_loop_batch_equals_single_flights():
     """``run_closed_loop_batch``: every record column, the figures and the final truth of
     each flight as ``run_closed_loop`` gives them (different masses, disturbances, sensor
     noise seeds, start heights, and two controllers)."""
-    from offboard.compare import make_controller
+    from offboard.lab.compare import make_controller
     from sim_bridge.closed_loop import run_closed_loop_batch
 
     cfgs = [load_config(ROOT / "config" / "default.yaml", [
@@ -188,7 +189,7 @@ def test_compare_rows_fast_equal_reference(scenario):
     """One ``compare`` cell per scenario through both integrators: every figure of the row."""
     import dataclasses
 
-    import offboard.compare as cmp
+    import offboard.lab.compare as cmp
 
     sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
     sc = next(s for s in sset.scenarios if s.name == scenario)

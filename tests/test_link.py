@@ -1,4 +1,4 @@
-"""offboard.link and offboard.modes: URLs, codec round trips, telemetry, and a real UDP
+"""offboard.mavlink.link and offboard.mavlink.modes: URLs, codec round trips, telemetry, and a real UDP
 conversation with a fake autopilot on 127.0.0.1."""
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ import time
 import numpy as np
 import pytest
 
-from offboard import link as L
-from offboard import modes
-from offboard.geometry import q_from_axis_angle, q_from_euler_rpy
+from offboard.mavlink import link as L
+from offboard.mavlink import modes
+from offboard.flight.procs import free_udp_port
+from offboard.core.geometry import q_from_axis_angle, q_from_euler_rpy
 
 # the dialect the link itself encodes with, used here as an independent decoder/encoder
 M = importlib.import_module(L.DIALECT)
@@ -60,15 +61,6 @@ def as_msg(vehicle: Vehicle, msg):
     out = L.Codec().parse(vehicle.frame(msg))
     assert len(out) == 1
     return out[0]
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
 
 
 def free_tcp_port() -> int:
@@ -529,7 +521,7 @@ def test_named_modes_and_errors():
 
 
 def test_modes_does_not_import_pymavlink():
-    code = "import sys, offboard.modes; sys.exit(1 if any(m.startswith('pymavlink') for m in sys.modules) else 0)"
+    code = "import sys, offboard.mavlink.modes; sys.exit(1 if any(m.startswith('pymavlink') for m in sys.modules) else 0)"
     assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
 
 

@@ -1,12 +1,12 @@
-"""offboard.pacing: the loop's ticks at rate_hz of the vehicle's time, whatever the vehicle's
+"""offboard.flight.pacing: the loop's ticks at rate_hz of the vehicle's time, whatever the vehicle's
 speed against real time (ArduPilot SITL --speedup K in lockstep)."""
 
 from __future__ import annotations
 
 import pytest
 
-from offboard.loop import Scheduler
-from offboard.pacing import VehiclePacedClock
+from offboard.flight.loop import Scheduler
+from offboard.flight.pacing import VehiclePacedClock
 
 
 class FakeVehicle:
