@@ -34,10 +34,14 @@ def test_every_scenario_on_each_vehicle_with_the_extra_overrides(tmp_path, monke
     assert [r["scenario"] for r in res["rows"]] == ["tilted [racer_250]", "tilted [heavy_8kg]"]
     # the vehicle after the scenario's own overrides, the extra ones last
     assert [o[-2:] for o in seen] == [("vehicle=racer_250", "sim.mixer=clip"), ("vehicle=heavy_8kg", "sim.mixer=clip")]
+    racer, heavy = res["rows"]
     for r in res["rows"]:
-        assert r["failure"] is None and r["level_s"] is None  # 20 degrees off, 0.4 s: not level yet
-        assert r["tilt_max_after_level_deg"] is None
-        assert r["att_ok_s"] is None and r["att_err_max_after_ok_deg"] is None  # nor within 0.01 rad of q_d
+        assert r["failure"] is None
+        assert (r["level_s"] is None) == (r["tilt_max_after_level_deg"] is None)
+        assert (r["att_ok_s"] is None) == (r["att_err_max_after_ok_deg"] is None)
+    # 20 degrees off: the racer (196 rad/s^2) is level within 0.4 s (then tilted by its position loop), the heavy quad (60 ms motors) is not
+    assert racer["level_s"] is not None and racer["level_s"] < 0.4 and racer["tilt_max_after_level_deg"] < 10.0
+    assert heavy["level_s"] is None and heavy["att_ok_s"] is None
     assert "| tilted [racer_250] | abc_aftsmc |" in cmp.vehicle_table(res)
 
 

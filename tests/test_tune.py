@@ -304,7 +304,7 @@ def test_compare_flies_a_controller_with_its_tuned_preset(tmp_path, capsys):
     rows = [{r["controller"]: r for r in res["rows"]} for res in runs]
     assert rows[0]["abc_aftsmc"]["pos_rmse_settled_m"] == rows[1]["abc_aftsmc"]["pos_rmse_settled_m"]
     assert rows[0]["geometric"]["pos_rmse_settled_m"] != rows[1]["geometric"]["pos_rmse_settled_m"]
-    assert runs[1]["presets"] == {"geometric": str(preset), "abc_aftsmc": str(sset.base)}
+    assert runs[1]["presets"] == {"geometric": str(preset), "abc_aftsmc": str(sset.preset_of("abc_aftsmc"))}
     assert main(["compare", "--controllers", "geometric", "--preset", "px4_cascade=x.yaml"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--preset px4_cascade=x.yaml: expected CONTROLLER=PRESET.yaml" in err
