@@ -12,7 +12,6 @@ from offboard.config import ConfigError, load_config
 
 def cmd_compare(args) -> int:
     from offboard.lab import compare as cmp
-    from offboard.lab import monte_carlo as MC
 
     sset = cmp.load_scenarios(resolve_config(args.scenarios))
     if args.untuned:  # every controller on the base preset, as it ships
@@ -65,6 +64,7 @@ def cmd_compare(args) -> int:
 
 
 def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicles) -> int:
+    from offboard.lab import monte_carlo as MC
     if args.monte_carlo is not None:
         if args.monte_carlo < 1:
             raise UsageError(f"--monte-carlo: must be >= 1, got {args.monte_carlo}")
