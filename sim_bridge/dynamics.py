@@ -65,11 +65,16 @@ class PlantParams:
     def build(cls, v: VehicleParams, sim: SimConfig, gravity_m_s2: float) -> "PlantParams":
         var = []
         if sim.param_variation.enabled and sim.param_variation.scale > 0.0:
-            nominal = (v.mass_kg, *v.inertia_kg_m2)
+            # relative to the vehicle's own values (the controller's model), not the plant's
+            # scaled ones (sim.plant_mass_scale, plant_inertia_scale: a Monte Carlo draw)
+            ms, js = sim.plant_mass_scale, sim.plant_inertia_scale
+            nominal = (v.mass_kg / ms, *(j / js for j in v.inertia_kg_m2))
             for name, (a, w, ph) in zip(sim.param_variation.mapping, PAPER_VARIATIONS):
                 if name != "none":
                     i = _PARAM_INDEX[name]
                     rel = nominal[i] / PAPER_NOMINAL[i] if sim.param_variation.relative else 1.0
+                    if abs(rel - 1.0) < 1e-12:  # the paper's vehicle: exactly its amplitudes
+                        rel = 1.0
                     var.append((i, a * sim.param_variation.scale * rel, w, ph))
         A = allocation_matrix(v)
         return cls(

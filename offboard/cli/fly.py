@@ -338,9 +338,9 @@ def cmd_demo(args) -> int:
 
     speedup = getattr(args, "speedup", 1.0)
     if not (math.isfinite(speedup) and speedup > 0.0):
-        raise _usage(f"--speedup {speedup:g}: must be > 0")
+        raise UsageError(f"--speedup {speedup:g}: must be > 0")
     if speedup != 1.0 and args.autopilot != "ardupilot-sitl":
-        raise _usage("--speedup: only with --autopilot ardupilot-sitl")
+        raise UsageError("--speedup: only with --autopilot ardupilot-sitl")
     if args.autopilot == "ardupilot-sitl":  # the real firmware instead of the bundled vehicle
         from offboard.cli.sitl import cmd_demo_sitl
 
