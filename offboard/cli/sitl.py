@@ -44,11 +44,26 @@ PX4_SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0, "
 PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
 
 
+def _flight_setup(config: str, overrides: list, args):
+    """The flight config of a SITL demo (the controller's real-time priority in it when it gets
+    one), the log, the priority for the firmware's process and the output folder."""
+    from offboard.cli.fly import check_bus, load_flight, realtime_priorities, stderr_log
+
+    fcfg = load_flight(config, overrides)
+    check_bus(fcfg, args.backend)
+    log = stderr_log(args.json)
+    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
+    if ctrl_prio:
+        fcfg = load_flight(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    return fcfg, log, veh_prio, out
+
+
 def cmd_demo_sitl(args) -> int:
     from offboard.lab import sitl as S
     from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.fly import (check_bus as _check_bus, load_flight as _load, realtime_priorities,
-                                  run_flight as _run_flight, stderr_log as _log, usage_error as _usage, zenoh_overrides)
+    from offboard.cli.fly import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
     from offboard.lab.sitl_ready import DEFAULT_TIMEOUT_S, NotReady, wait_ardupilot_ready
 
     if args.backend != "pymavlink":
@@ -72,14 +87,7 @@ def cmd_demo_sitl(args) -> int:
     if bundled or speedup != 1.0:  # ticks at rate_hz of the firmware's time, whatever its speed (offboard.flight.pacing)
         overrides.append("controller.clock=vehicle")
     overrides += args.overrides + zenoh_overrides(args.zenoh)
-    fcfg = _load(config, overrides)
-    _check_bus(fcfg, args.backend)
-    log = _log(args.json)
-    ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
-    if ctrl_prio:
-        fcfg = _load(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    fcfg, log, veh_prio, out = _flight_setup(config, overrides, args)
     timeout_s = DEFAULT_TIMEOUT_S
     physics = BundledPhysics(config, args.overrides, out, log) if bundled else None
     if physics is not None:
@@ -231,8 +239,7 @@ class BundledPhysics:
 def cmd_demo_px4_sitl(args) -> int:
     from offboard.lab import sitl as S
     from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.fly import (check_bus as _check_bus, load_flight as _load, realtime_priorities,
-                                  run_flight as _run_flight, stderr_log as _log, usage_error as _usage, zenoh_overrides)
+    from offboard.cli.fly import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
     from offboard.lab.sitl_ready import PX4_TIMEOUT_S, NotReady, wait_px4_ready
 
     if args.output not in PX4_SITL_DEMO_RATE_HZ:
@@ -248,14 +255,7 @@ def cmd_demo_px4_sitl(args) -> int:
     config = args.config or PX4_SITL_CONFIG
     overrides = [f"controller.output={args.output}", f"controller.rate_hz={PX4_SITL_DEMO_RATE_HZ[args.output]:g}"]
     overrides += args.overrides + zenoh_overrides(args.zenoh)
-    fcfg = _load(config, overrides)
-    _check_bus(fcfg, args.backend)
-    log = _log(args.json)
-    ctrl_prio, _ = realtime_priorities(args.realtime, log)
-    if ctrl_prio:
-        fcfg = _load(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    fcfg, log, _, out = _flight_setup(config, overrides, args)
     sitl = S.Px4Sitl(S.Px4SitlConfig(found.path))
     try:
         try:
