@@ -12,6 +12,17 @@ position:
                                    #   airspeed (SIM_Frame mdrag_coef 0.2, about 0.25 m/s^2 per m/s on
                                    #   this vehicle), which the constant bias (D11) cannot cancel;
                                    #   the x500 preset's 0.8 left 53 mm against 26 mm with 1.2
+  n_hat0: [1.5, 1.5, 2.0]          # these, and the attitude keys below, kept as flown against the real
+  stiffness: [1.0, 1.0, 1.0]       #   firmware (docs/vehicles.md: the rule now also sets them, D19-D21;
+  bias_gamma: [1.0, 1.0, 1.5]      #   this preset was not flown again with the rule's values)
+  approach_speed_m_s: null
+  disturbance_observer: false
+
+attitude:
+  mu1: 3.0                         # kept as flown (see position)
+  phi: 0.1                         # kept as flown (see position)
+  dead_zone: 0.02
+  rate_ff: filter
 
 mission:
   set_guid_options: true           # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust

@@ -8,9 +8,21 @@
 # (3.9 rad/s) flies the demo at 0.35 mm. The `attitude` output does not depend on it.
 extends: default.yaml
 
+position:
+  m: [0.8, 0.8, 1.0]               # these, and the attitude keys below, kept as flown against the real
+  n_hat0: [1.5, 1.5, 2.0]          #   ArduCopter (ardupilot-json.yaml extends this preset) and the
+  stiffness: [1.0, 1.0, 1.0]       #   bundled ArduPilot flavour before the vehicle rule set them
+  bias_gamma: [1.0, 1.0, 1.5]      #   (D19-D22, docs/vehicles.md); not flown again with the rule's
+  approach_speed_m_s: null         #   values
+  disturbance_observer: false
+
 attitude:
   gamma1: 1.0
   gamma2: 3.0
+  mu1: 3.0
+  phi: 0.1
+  dead_zone: 0.02
+  rate_ff: filter
 
 mission:
   set_guid_options: true           # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust

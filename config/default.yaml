@@ -9,13 +9,14 @@ controller:
 
 position:
   law: backstepping                # D5: the exact backstepping law, stable for all gains
-  gains: auto                      # D17: m from the vehicle (docs/vehicles.md); 0.8, 0.8, 1.0 on paper_3kg
-  n_hat0: [1.5, 1.5, 2.0]
+  gains: auto                      # D17, D18, D20: m, n_hat0, stiffness, bias_gamma and the approach
+                                   #   speed from the vehicle (docs/vehicles.md); on paper_3kg across:
+                                   #   m 1.5, n_hat0 2, stiffness 1, bias_gamma 2.5, approach 1.4 m/s
   n_max: 20.0                      # D8
   dead_zone_m_s: 0.02              # D8
   bias_enabled: true               # D11
-  bias_gamma: [1.0, 1.0, 1.5]      # with D14 (the faster bias no longer drives a saturation limit cycle)
   bias_max_m_s2: 3.0
+  disturbance_observer: true       # D22: the velocity observer's disturbance cancelled in the law
   tilt_max_deg: 45.0
   thrust_min_n: 1.0
   thrust_projection: true          # D13
@@ -24,16 +25,15 @@ position:
 
 attitude:
   delta: smooth                    # D6
-  gains: auto                      # D17: gamma1, gamma2, eps, mu1, K_max, yaw_gain_scale and the D16
-                                   #   limits from the vehicle (docs/vehicles.md); on paper_3kg:
-                                   #   gamma1 2, gamma2 6, eps 0.1, mu1 3, K_max 10, yaw scale 0.2
+  gains: auto                      # D17, D19: gamma1, gamma2, eps, mu1, phi, the dead zone, K_max,
+                                   #   yaw_gain_scale and the D16 limits from the vehicle and the loop
+                                   #   rate (docs/vehicles.md); on paper_3kg at 250 Hz: gamma1 2,
+                                   #   gamma2 6, eps 0.1, mu1 14.9, phi 0.99, K_max 10, yaw scale 0.2
   switch: tanh                     # D7
-  phi: 0.1
   K_hat0: [0.5, 0.5, 0.5]
-  dead_zone: 0.02                  # D8
   anti_windup: true                # D14: K_hat held while the rotors saturate
   leak_1_s: 0.5                    # D15: K_hat decays back to K_hat0 (docs/control.md)
-  rate_ff: filter                  # D12 (D16, `limited`, is opt-in: docs/control.md)
+  rate_ff: model                   # D12, D21: w_d from the law's own derivative along the model (docs/control.md)
 
 sim:
   initial:                         # level on the ground at the origin, 5.7 m from the reference's

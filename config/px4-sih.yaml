@@ -40,9 +40,17 @@ controller:
 
 position:
   m: [0.8, 0.8, 1.0]               # kept as flown against PX4 SIH; the vehicle rule (gains: auto,
-                                   #   `offboard gains --config config/px4-sih.yaml`) would give 0.33
+                                   #   `offboard gains --config config/px4-sih.yaml`) would give 0.61
+  n_hat0: [1.5, 1.5, 2.0]          # these, and the attitude keys below, kept as flown against the real
+  stiffness: [1.0, 1.0, 1.0]       #   firmware (docs/vehicles.md: the rule now also sets them, D19-D21;
+  bias_gamma: [1.0, 1.0, 1.5]      #   this preset was not flown again with the rule's values)
+  approach_speed_m_s: null
+  disturbance_observer: false
 attitude:
-  mu1: 3.0                         # kept as flown; the rule would give 1.2 for SIH's 50 ms motors
+  mu1: 3.0                         # kept as flown; the rule would give 6.05 for SIH's 50 ms motors
+  phi: 0.1                         # kept as flown (see position)
+  dead_zone: 0.02
+  rate_ff: filter
   gamma1: 1.2                      # manifold bandwidth 4.5 rad/s (attitude.manifold_bandwidth_rad_s)
   gamma2: 3.5
   filter_wn_rad_s: 15.0

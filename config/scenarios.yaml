@@ -16,13 +16,15 @@
 # the paper, disturbance, mass and offset scenarios keep the paper's 60 s.
 base: default.yaml
 # Each controller's gains from one equal-budget search (`offboard tune`, the same scenarios,
-# trials and seed for every controller; docs/tuning.md). `compare --untuned` flies the base.
+# trials and seed for every controller; docs/tuning.md). Ours flies its gain rule untuned
+# (docs/vehicles.md): the base preset. `compare --untuned` flies the base for every controller.
 presets:
-  abc_aftsmc: tuned/abc_aftsmc.yaml
+  abc_aftsmc: default.yaml
   euler_ftsmc: tuned/euler_ftsmc.yaml
   px4_cascade: tuned/px4_cascade.yaml
   geometric: tuned/geometric.yaml
   geometric_integral: tuned/geometric_integral.yaml
+  indi: tuned/indi.yaml
 # Start airborne, 1 m above the origin: 5.7 m from the reference's start (4, 4, -1) as in the
 # paper, level. The preset's own start is on the ground (z = 0), where
 # the ground holds the vehicle's attitude while every controller's integrators and adaptive

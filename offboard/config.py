@@ -24,7 +24,7 @@ from typing import Any, Literal, Union, get_args, get_origin
 
 import yaml
 
-from offboard.core.params import Config, ControllerConfig, VehicleParams
+from offboard.core.params import AttitudeGains, Config, ControllerConfig, VehicleParams
 
 
 class ConfigError(Exception):
@@ -302,8 +302,18 @@ def _fill_auto_gains(data: dict) -> None:
     vehicle = build(VehicleParams, vdata, "vehicle")
     ctrl = data.get("controller") or {}
     bw = ctrl.get("rate_loop_bandwidth_rad_s", ControllerConfig.rate_loop_bandwidth_rad_s)
+    att = data.get("attitude") or {}
+    k0 = att.get("K_hat0", AttitudeGains.K_hat0) if isinstance(att, dict) else AttitudeGains.K_hat0
+    try:
+        k0 = float(min(k0)) if isinstance(k0, (list, tuple)) else float(k0)
+    except (TypeError, ValueError):
+        k0 = float(min(AttitudeGains.K_hat0))  # building the section says what is wrong with it
+    rate_hz = ctrl.get("rate_hz", ControllerConfig.rate_hz)
+    if not isinstance(rate_hz, (int, float)) or isinstance(rate_hz, bool) or rate_hz <= 0:
+        rate_hz = None  # building the controller section says what is wrong with it
     rule = vehicle_gains(vehicle, float(data.get("gravity_m_s2", 9.8)),
-                         bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None)
+                         bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None,
+                         rate_hz, k0)
     for sec in auto:
         del data[sec]["gains"]
         for k, v in rule[sec].items():

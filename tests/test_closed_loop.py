@@ -96,7 +96,8 @@ def test_D14_anti_windup_keeps_a_light_vehicle_out_of_a_saturation_limit_cycle()
     off = run_closed_loop(load_config(DEFAULT, draw + ["attitude.anti_windup=false", "position.anti_windup=false"]),
                           duration_s=30.0).figures
     assert on.pos_rmse_settled_m < 0.03 and on.att_err_max_settled < 0.05 and not on.nan and on.ground_contacts == 0
-    assert off.pos_rmse_settled_m > 0.5 and off.saturated_fraction > 0.5
+    # without D14: saturated nearly throughout and outside the Monte Carlo's success bound (0.1 m)
+    assert off.pos_rmse_settled_m > 0.1 and off.saturated_fraction > 0.5
 
 
 def test_paper_bias_extension_removes_the_altitude_offset():

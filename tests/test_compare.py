@@ -167,9 +167,9 @@ def test_scenario_file_presets_fly_their_controller_and_untuned_ignores_them(tmp
 
 def test_cli_monte_carlo_runs_with_the_file_presets(capsys):
     """`compare --monte-carlo` through the command line: one draw, JSON with the stats and the
-    preset each controller flew (the scenario file's tuned one)."""
+    preset each controller flew (the scenario file's: for ours the base, its gain rule)."""
     rc = main(["compare", "--monte-carlo", "1", "--duration", "1", "--controllers", "abc_aftsmc",
                "--json", "--no-progress", "--jobs", "1"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["n"] == 1 and out["stats"]["abc_aftsmc"]["runs"] == 1
-    assert out["presets"]["abc_aftsmc"].endswith("tuned/abc_aftsmc.yaml")
+    assert out["presets"]["abc_aftsmc"].endswith("config/default.yaml")

@@ -10,4 +10,4 @@ parameters:
   attitude.gamma2: {low: 1.0, high: 40.0, log: true}      # sliding surface, terminal term
   attitude.mu1: {low: 0.5, high: 20.0, log: true}         # reaching law rate
   attitude.lambda: {low: 1.0, high: 100.0, log: true}     # K_hat adaptation rate
-  attitude.phi: {low: 0.02, high: 0.5, log: true}         # tanh boundary layer
+  attitude.phi: {low: 0.05, high: 3.0, log: true}         # tanh boundary layer

@@ -16,7 +16,8 @@ def gains_report(cfg) -> dict:
 
     c = cfg.controller
     rule = vehicle_gains(cfg.vehicle, cfg.gravity_m_s2,
-                         c.rate_loop_bandwidth_rad_s if c.output in ("rates", "attitude") else None)
+                         c.rate_loop_bandwidth_rad_s if c.output in ("rates", "attitude") else None,
+                         c.rate_hz, float(min(cfg.attitude.K_hat0)))
     used = {sec: {k: (list(v) if isinstance(v, tuple) else v) for k in keys
                   for v in [getattr(getattr(cfg, sec), "lambda_" if k == "lambda" else k)]}
             for sec, keys in AUTO_KEYS.items()}

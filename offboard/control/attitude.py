@@ -155,6 +155,9 @@ class AFTSMC:
         self._g12 = (gains.gamma1, gains.gamma2, ys * gains.gamma1, ys * gains.gamma2)
         self._switch = gains.switch
         self._k_phi = 1.0 / gains.phi
+        # D19: the z axis' reaching law is the x/y one slowed by the same factor as its manifold:
+        # mu1 ys, K ys^2 (an angular acceleration), boundary layer phi ys (a rate)
+        self._ys = ys
         self._leak_dt, self._leak = None, 1.0
         self.reset()
 
@@ -258,17 +261,19 @@ class AFTSMC:
         s1 = a * we1 + (cz * we0 - cx * we2) + P1 + Q1
         s2 = a * we2 + (cx * we1 - cy * we0) + P2 + Q2
         K = self.K_hat
+        ys = self._ys
         sw_kind = self._switch
         if sw_kind == "tanh":  # D7 (the common case inline; sw1 handles the others)
             k_phi = self._k_phi
-            sw0, sw1, sw2 = math.tanh(s0 * k_phi), math.tanh(s1 * k_phi), math.tanh(s2 * k_phi)
+            sw0, sw1, sw2 = math.tanh(s0 * k_phi), math.tanh(s1 * k_phi), math.tanh(s2 * k_phi / ys)
         else:
             phi = g.phi
-            sw0, sw1, sw2 = _sw1(s0, sw_kind, phi), _sw1(s1, sw_kind, phi), _sw1(s2, sw_kind, phi)
+            sw0, sw1, sw2 = _sw1(s0, sw_kind, phi), _sw1(s1, sw_kind, phi), _sw1(s2, sw_kind, phi * ys)
         mu1 = g.mu1
         bx = -0.5 * (e0_dot * we0 + (ed1 * we2 - ed2 * we1)) - (g1 + g2 * dD0) * ed0 - mu1 * s0 - K[0] * sw0
         by = -0.5 * (e0_dot * we1 + (ed2 * we0 - ed0 * we2)) - (g1 + g2 * dD1) * ed1 - mu1 * s1 - K[1] * sw1
-        bz = -0.5 * (e0_dot * we2 + (ed0 * we1 - ed1 * we0)) - (g1z + g2z * dD2) * ed2 - mu1 * s2 - K[2] * sw2
+        bz = (-0.5 * (e0_dot * we2 + (ed0 * we1 - ed1 * we0)) - (g1z + g2z * dD2) * ed2
+              - ys * mu1 * s2 - ys * ys * K[2] * sw2)  # D19
         # M^-1 b in closed form (see solve_M), shared by the two solves below
         aa = a * a
         kM = 1.0 / (a * (aa + cx * cx + cy * cy + cz * cz))

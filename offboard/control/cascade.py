@@ -11,7 +11,7 @@ import numpy as np
 
 from offboard.core.allocation import ThrustCurve, allocation_matrix
 from offboard.control.attitude import AFTSMC
-from offboard.control.position import AdaptiveBackstepping, attitude_from_b3_yaw
+from offboard.control.position import AccelerationObserver, AdaptiveBackstepping, attitude_from_b3_yaw
 from offboard.control.reference import AttitudeReferenceLimiter
 from offboard.core.geometry import q_conj, q_mul
 from offboard.core.params import Config
@@ -127,19 +127,32 @@ def _rate_of(q, q_dot) -> np.ndarray:
 
 
 def flat_rates(mass_kg: float, force_ned_n: np.ndarray, ref: Reference, yaw_rad: float,
-               h: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+               h: float = 1e-3, force_rates=None, tilt_max_rad: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """w_d, w_d_dot from the reference's jerk and snap (flat feed-forward, D12): the force
     f(tau) = f - m j_d tau - m s_d tau^2 / 2 is mapped to q_d(tau) and differentiated by
-    central differences in tau (exact to O(h^2) for the feed-forward part)."""
+    central differences in tau (exact to O(h^2) for the feed-forward part).
+    ``force_rates``: (f_dot, f_ddot) in place of (-m j_d, -m s_d) (D21: the law's own);
+    ``tilt_max_rad``: b3 limited as the position law limits it (q_d stands still at the clamp)."""
     jerk = ref.jerk_ned_m_s3 if ref.jerk_ned_m_s3 is not None else np.zeros(3)
     snap = ref.snap_ned_m_s4 if ref.snap_ned_m_s4 is not None else np.zeros(3)
 
     force_ned_n = np.asarray(force_ned_n, dtype=float)
+    if force_rates is None:
+        f_dot, f_ddot = -mass_kg * jerk, -mass_kg * snap
+    else:
+        f_dot, f_ddot = np.asarray(force_rates[0], dtype=float), np.asarray(force_rates[1], dtype=float)
+
+    cos_max = None if tilt_max_rad is None else math.cos(tilt_max_rad)
 
     def qd_at(t: float) -> np.ndarray:
-        f = force_ned_n - mass_kg * (jerk * t + 0.5 * snap * t * t)
+        f = force_ned_n + f_dot * t + 0.5 * f_ddot * t * t
         yaw = yaw_rad + ref.yaw_rate_rad_s * t + 0.5 * ref.yaw_acc_rad_s2 * t * t
-        return attitude_from_b3_yaw(f / np.linalg.norm(f), yaw)
+        b3 = f / np.linalg.norm(f)
+        if cos_max is not None and b3[2] < cos_max:  # the law's tilt clamp (horizontal direction kept)
+            hz = math.hypot(b3[0], b3[1])
+            b3 = np.array([0.0, 0.0, 1.0]) if hz < 1e-9 else np.array(
+                [b3[0] * math.sin(tilt_max_rad) / hz, b3[1] * math.sin(tilt_max_rad) / hz, cos_max])
+        return attitude_from_b3_yaw(b3, yaw)
 
     q0, qp, qm = qd_at(0.0), qd_at(h), qd_at(-h)
     q_dot = (qp - qm) / (2.0 * h)
@@ -162,10 +175,13 @@ class Cascade:
                                              min(v.thrust_max_n, self.curve.thrust_max_n))
         self.attitude = AFTSMC(cfg.attitude, v.inertia_kg_m2)
         self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
+        self.observer = AccelerationObserver(cfg.position.observer_bandwidth_rad_s, v.mass_kg, cfg.gravity_m_s2)
         a = cfg.attitude
         self.ref_limiter = AttitudeReferenceLimiter(a.filter_wn_rad_s, a.ref_rate_max_rad_s, a.ref_acc_max_rad_s2,
                                                     math.radians(a.ref_tilt_priority_deg))
         self._rate_ff = cfg.attitude.rate_ff
+        self._dob = cfg.position.disturbance_observer
+        self._d_max = cfg.position.bias_max_m_s2
         self._curve_max, self._curve_k = self.curve.thrust_max_n, self.curve.factor
         # w^2 = A^-1 [F, tau] of the vehicle's rotors, rows as floats: is the wrench makeable?
         self._alloc_rows = tuple(tuple(float(x) for x in row) for row in np.linalg.inv(allocation_matrix(v)))
@@ -178,6 +194,7 @@ class Cascade:
         self.attitude.reset()
         self.rate_filter.reset()
         self.ref_limiter.reset()
+        self.observer.reset()
         self.last: ControlOutput | None = None
         self._rotors_sat = self._pos_sat = False  # of the previous step (D14)
 
@@ -225,15 +242,35 @@ class Cascade:
         # The three stages on floats (their raw steps: no arrays, no NamedTuples in between);
         # the arrays of the output are built once at the end.
         position = self.position
-        (F, _b3, q_d, _U, f, e_p, e_v, tilt_c, thrust_c, n_hat_c,
-         bias_c) = position.step_raw(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s,
-                                     self._aw_pos and (self._pos_sat or self._rotors_sat))
         mode = self._rate_ff
+        held = self._aw_pos and (self._pos_sat or self._rotors_sat)
+        d_obs = d_law = None
+        if mode == "model" or self._dob:  # D21, D22 (held with the adaptation, D14)
+            d_obs = self.observer.advance(v, dt_s, held)
+            if self._dob:  # D22: at most the bias's bound
+                n = math.sqrt(d_obs[0] * d_obs[0] + d_obs[1] * d_obs[1] + d_obs[2] * d_obs[2])
+                k = min(1.0, self._d_max / n) if n > 0.0 else 1.0
+                d_law = (k * d_obs[0], k * d_obs[1], k * d_obs[2])
+        (F, _b3, q_d, _U, f, e_p, e_v, tilt_c, thrust_c, n_hat_c,
+         bias_c) = position.step_raw(p, v, q, pd, vd, ad, ref.yaw_rad, dt_s, held, d_law)
+        if d_obs is not None:
+            self.observer.command(q, F)
         if mode == "filter":
             w_d, w_d_dot = self.rate_filter.step_raw(list(q_d), dt_s)
-        elif mode == "flat":
+        elif mode == "flat" or mode == "model":
             yaw = ref.yaw_rad if self.cfg.position.yaw_deg is None else math.radians(self.cfg.position.yaw_deg)
-            w_d, w_d_dot = flat_rates(position.mass_kg, f, ref, yaw)
+            rates = None
+            if mode == "model":  # D21
+                zero = (0.0, 0.0, 0.0)
+                jd = ref.jerk_ned_m_s3.tolist() if ref.jerk_ned_m_s3 is not None else zero
+                sd = ref.snap_ned_m_s4.tolist() if ref.snap_ned_m_s4 is not None else zero
+                d = d_obs
+                f_dot, _ = position.force_rates(v, q, w, vd, ad, jd, sd, e_v, F, 0.0, d)
+                fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+                F_dot = (f[0] * f_dot[0] + f[1] * f_dot[1] + f[2] * f_dot[2]) / fn if fn > 1e-9 else 0.0
+                rates = position.force_rates(v, q, w, vd, ad, jd, sd, e_v, F, F_dot, d)
+            w_d, w_d_dot = flat_rates(position.mass_kg, f, ref, yaw, force_rates=rates,
+                                      tilt_max_rad=self.cfg.position.tilt_max_rad)
             w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
         elif mode == "limited":  # D16: the attitude loop tracks q_r, not q_d
             q_d, w_d, w_d_dot = self.ref_limiter.step(q_d, dt_s, q, w)

@@ -6,7 +6,7 @@ Per axis, NED:
     v_des = -m e_p + v_d               (eq. 13)
     e_v = v - v_des                    (eq. 15)
     U = -m^2 e_p - n_hat e_v + a_d     (Step 4; D5)     or, with law=backstepping,
-    U = -(1 - m^2) e_p - (m + n_hat) e_v + a_d
+    U = -(k - m^2) e_p - (m + n_hat) e_v + a_d      (k: D20; 1 in the derivation as printed)
     n_hat_dot = eta e_v^2              (eq. ad1p; D8 clamp and dead zone; D14 held while saturated)
                 - leak (n_hat - n_hat0)   (D15 leakage, sigma-modification)
 then f = m (g e3 - U), F = |f|, b3 = f / F (D1) and q_d from b3 and the yaw (D1, D9).
@@ -78,7 +78,7 @@ class AdaptiveBackstepping:
         self._m = self.m
         self._neg_m = tuple(-m for m in self.m)
         self._paper = gains.law == "paper"
-        self._k_ep = tuple(-m * m if self._paper else -(1.0 - m * m) for m in self.m)
+        self._k_ep = tuple(-m * m if self._paper else -(k - m * m) for m, k in zip(self.m, gains.stiffness))  # D20
         self._bias = gains.bias_enabled
         self._bias_max = gains.bias_max_m_s2
         self._n_max = gains.n_max
@@ -95,6 +95,57 @@ class AdaptiveBackstepping:
     def reset(self) -> None:
         self.n_hat = [float(n) for n in self.g.n_hat0]
         self.d_hat = [0.0, 0.0, 0.0]
+        self._ep_scale = 1.0
+
+    def force_rates(self, v, q_wxyz, rate_frd_rad_s, vd, ad, jd, sd, e_v, thrust_n: float,
+                    thrust_rate_n_s: float = 0.0, dist_ned_m_s2=None) -> tuple:
+        """D21: the first and second time derivatives of the force f = m (g e3 - U) of the last
+        step along the model, with the gains frozen (f_dot, f_ddot as tuples):
+
+            U_dot  = k' de - c (a - a_d + m' de) + j_d - gamma e_v            de = v - v_d
+            U_ddot = k' (a - a_d) - c (a_dot - j_d + m' (a - a_d)) + s_d - gamma (a - a_d + m' de)
+
+        (c = m + n_hat, or n_hat for the paper's law), where the acceleration a = g e3 -
+        F R e3 / m + d is the model's for the thrust commanded and the measured attitude
+        (d: ``dist_ned_m_s2``, the disturbance observer's estimate, else d_hat),
+        and a_dot = -(F_dot R e3 + F R (w x e3)) / m + gamma e_v turns with the measured body
+        rate w. Where D18 scales e_p to e_s = s e_p, de and a - a_d in the terms of e_s are
+        their parts that change e_s, s (x - e_p (M e_p . M x) / |M e_p|^2). No measurement is
+        differentiated, so the sensor noise enters once, not through a filter's wn^2."""
+        w, x, y, z = q_wxyz
+        k_f = thrust_n / self.mass_kg
+        bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))  # R e3
+        bx = (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))  # R e1
+        by = (2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x))  # R e2
+        p_, q_ = rate_frd_rad_s[0], rate_frd_rad_s[1]
+        gam = self.bias_gamma if self._bias else (0.0, 0.0, 0.0)
+        d_hat = self.d_hat if dist_ned_m_s2 is None else dist_ned_m_s2
+        k_fd = thrust_rate_n_s / self.mass_kg
+        de = [v[i] - vd[i] for i in range(3)]
+        da = [(self.gravity if i == 2 else 0.0) - k_f * bz[i] + d_hat[i] - ad[i] for i in range(3)]
+        sc = self._ep_scale
+        mm = [m * m for m in self._m]
+        ep = self._e_p_last
+
+        def scaled(r):  # the rate of e_s (D18) for a rate r of e_p
+            if sc == 1.0:
+                return r
+            k = sum(mm[j] * ep[j] * r[j] for j in range(3)) / self._me2
+            return [sc * (r[i] - ep[i] * k) for i in range(3)]
+
+        des, das = scaled(de), scaled(da)
+        f_dot, f_ddot = [], []
+        for i in range(3):
+            m = self._m[i]
+            c = self.n_hat[i] + (0.0 if self._paper else m)
+            # R (w x e3) = q R e1 - p R e2
+            a_dot = -k_fd * bz[i] - k_f * (q_ * bx[i] - p_ * by[i]) + gam[i] * e_v[i]
+            kp = self._k_ep[i]
+            u_dot = kp * des[i] - c * (da[i] + m * des[i]) + jd[i] - gam[i] * e_v[i]
+            u_ddot = kp * das[i] - c * (a_dot - jd[i] + m * das[i]) + sd[i] - gam[i] * (da[i] + m * des[i])
+            f_dot.append(-self.mass_kg * u_dot)
+            f_ddot.append(-self.mass_kg * u_ddot)
+        return tuple(f_dot), tuple(f_ddot)
 
     def update(self, pos_ned_m, vel_ned_m_s, q_wxyz, ref, dt_s: float) -> PositionOutput:
         """One step from arrays (NED position, velocity, q, a Reference)."""
@@ -111,7 +162,7 @@ class AdaptiveBackstepping:
                               n_hat_clamped, bias_clamped)
 
     def step_raw(self, p, v, q_wxyz, pd, vd, ad, yaw_ref_rad: float, dt_s: float,
-                 hold_adaptation: bool = False) -> tuple:
+                 hold_adaptation: bool = False, dist_ned_m_s2=None) -> tuple:
         """``update_floats`` without building arrays: (F, b3, q_d, U, f, e_p, e_v, tilt_clamped,
         thrust_clamped, n_hat_clamped, bias_clamped), vectors as tuples of floats; the estimates
         are left in ``self.n_hat`` / ``self.d_hat``. The hot path of the cascade: the three axes
@@ -123,11 +174,13 @@ class AdaptiveBackstepping:
         ep0 = p[0] - pd[0]  # eq. 9
         ep1 = p[1] - pd[1]
         ep2 = p[2] - pd[2]
-        e_p = (ep0, ep1, ep2)  # reported unscaled
+        e_p = self._e_p_last = (ep0, ep1, ep2)  # reported unscaled
+        self._ep_scale = 1.0
         if self._approach is not None:  # D18: |m e_p| <= approach speed in the law
             s = math.sqrt((m0 * ep0) ** 2 + (m1 * ep1) ** 2 + (m2 * ep2) ** 2)
             if s > self._approach:
-                k = self._approach / s
+                k = self._ep_scale = self._approach / s
+                self._me2 = s * s
                 ep0, ep1, ep2 = k * ep0, k * ep1, k * ep2
         ev0 = v[0] - (nm0 * ep0 + vd[0])  # eq. 13, 15
         ev1 = v[1] - (nm1 * ep1 + vd[1])
@@ -137,7 +190,7 @@ class AdaptiveBackstepping:
             u0 = k0 * ep0 - n0 * ev0 + ad[0]
             u1 = k1 * ep1 - n1 * ev1 + ad[1]
             u2 = k2 * ep2 - n2 * ev2 + ad[2]
-        else:  # exact backstepping: -(1 - m^2) e_p - (m + n_hat) e_v + a_d
+        else:  # exact backstepping: -(k - m^2) e_p - (m + n_hat) e_v + a_d (D20)
             u0 = k0 * ep0 - (m0 + n0) * ev0 + ad[0]
             u1 = k1 * ep1 - (m1 + n1) * ev1 + ad[1]
             u2 = k2 * ep2 - (m2 + n2) * ev2 + ad[2]
@@ -147,6 +200,10 @@ class AdaptiveBackstepping:
             u0 -= d_hat[0]
             u1 -= d_hat[1]
             u2 -= d_hat[2]
+        if dist_ned_m_s2 is not None:  # D22: the observer's disturbance, cancelled
+            u0 -= dist_ned_m_s2[0]
+            u1 -= dist_ned_m_s2[1]
+            u2 -= dist_ned_m_s2[2]
         # eq. ad1p, explicit Euler; D8 dead zone and clamp; D14: held while saturated
         n_hat_clamped = False
         n_max, dz = self._n_max, self._dead_zone
@@ -234,3 +291,54 @@ class AdaptiveBackstepping:
             q_d = (ch * t0, ch * t1 - sh * t2, ch * t2 + sh * t1, sh * t0)
         return (F, (b0, b1, b2), q_d, (u0, u1, u2), (f0, f1, f2), e_p, (ev0, ev1, ev2),
                 tilt_clamped, thrust_clamped, n_hat_clamped, bias_clamped)
+
+
+class AccelerationObserver:
+    """D21: the disturbance acceleration d in v_dot = g e3 - F R e3 / m + d, estimated from the
+    measured velocity by a second-order observer (an extended state observer):
+
+        v_hat_dot = g e3 - F R e3 / m + d_hat + 2 w_o (v - v_hat),   d_hat_dot = w_o^2 (v - v_hat)
+
+    with both poles at -w_o. Its estimate follows the real disturbance within about 1 / w_o,
+    where the law's bias (D11) integrates the velocity error and may wind away from it (the
+    D18 approach holds a velocity error on purpose). It only feeds the rate feed-forward."""
+
+    def __init__(self, bandwidth_rad_s: float, mass_kg: float, gravity_m_s2: float):
+        self.w_o = bandwidth_rad_s
+        self.mass_kg = mass_kg
+        self.gravity = gravity_m_s2
+        self.reset()
+
+    def reset(self) -> None:
+        self.v_hat = None
+        self.d_hat = [0.0, 0.0, 0.0]
+        self._acc = (0.0, 0.0, 0.0)  # the thrust's acceleration plus gravity of the last step
+
+    def step(self, v, q_wxyz, thrust_n: float, dt_s: float) -> list:
+        """Advance over the last step (the thrust and attitude of the step before) and take
+        this step's; returns d_hat."""
+        self.advance(v, dt_s)
+        self.command(q_wxyz, thrust_n)
+        return self.d_hat
+
+    def advance(self, v, dt_s: float, hold: bool = False) -> list:
+        """Advance over the last step with the thrust and attitude ``command`` took; d_hat.
+        ``hold``: d_hat keeps its value (D14: the rotors or the tilt were at a limit, so the
+        thrust vector commanded was not the one made)."""
+        if self.v_hat is None:
+            self.v_hat = list(v)
+        elif dt_s > 0.0:
+            l1, l2 = 2.0 * self.w_o, self.w_o * self.w_o
+            for i in range(3):
+                err = v[i] - self.v_hat[i]
+                self.v_hat[i] += dt_s * (self._acc[i] + self.d_hat[i] + l1 * err)
+                if not hold:
+                    self.d_hat[i] += dt_s * l2 * err
+        return self.d_hat
+
+    def command(self, q_wxyz, thrust_n: float) -> None:
+        """The thrust and attitude of this step (their acceleration drives the next advance)."""
+        w, x, y, z = q_wxyz
+        k = thrust_n / self.mass_kg
+        self._acc = (-k * 2.0 * (x * z + w * y), -k * 2.0 * (y * z - w * x),
+                     self.gravity - k * (1.0 - 2.0 * (x * x + y * y)))

@@ -58,6 +58,13 @@ class PositionGains:
     m: Vec3 = _f((0.3, 0.5, 0.6), gt=0.0)  # paper m_xp, m_yp, m_zp [1/s]
     eta: Vec3 = _f((0.01, 0.01, 0.01), ge=0.0)  # adaptation rates of n_hat
     n_hat0: Vec3 = _f((1.0, 1.0, 1.0), ge=0.0)  # initial n_hat [1/s]
+    # D20 (ours): k of the backstepping Lyapunov function V = k e_p^2 / 2 + e_v^2 / 2 [1/s^2]; the
+    # law becomes -(k - m^2) e_p - (m + n_hat) e_v (1: the derivation as printed)
+    stiffness: Vec3 = _f((1.0, 1.0, 1.0), gt=0.0)
+    # D22 (ours): cancel the disturbance acceleration d_o of a velocity observer in the law,
+    # U -= d_o, beside the bias d_hat; the same observer feeds attitude.rate_ff: model (D21)
+    disturbance_observer: bool = False
+    observer_bandwidth_rad_s: float = _f(5.0, gt=0.0)  # D21, D22: both poles of the observer at -this
     n_max: float = _f(100.0, gt=0.0)  # D8 clamp
     dead_zone_m_s: float = _f(0.0, ge=0.0)  # D8: adapt only while |e_v| > this
     bias_enabled: bool = False  # D11
@@ -114,9 +121,11 @@ class AttitudeGains:
     # with sigma = leak / lambda): K_hat decays back to K_hat0 with time constant 1/leak when
     # ||s|| is small, and stays bounded by K_hat0 + lambda sup||s|| / leak. 0: off (the paper)
     leak_1_s: float = _f(0.0, ge=0.0)
-    # D12: w_d, w_d_dot of q_d; "limited" (D16, ours): the attitude loop tracks a reference
-    # q_r that follows q_d with its body rate and acceleration limited (offboard.control.reference)
-    rate_ff: Literal["filter", "flat", "none", "limited"] = "filter"
+    # D12: w_d, w_d_dot of q_d: "filter" differentiates q_d, "flat" from the reference's jerk
+    # and snap, "model" (D21, ours) from the position law's own derivative along the model;
+    # "limited" (D16, ours): the attitude loop tracks a reference q_r that follows q_d with its
+    # body rate and acceleration limited (offboard.control.reference)
+    rate_ff: Literal["filter", "flat", "model", "none", "limited"] = "filter"
     filter_wn_rad_s: float = _f(40.0, gt=0.0)  # second-order filter of q_d (and D16's bandwidth)
     filter_zeta: float = _f(1.0, gt=0.0)
     ref_rate_max_rad_s: Vec3 = _f((6.0, 6.0, 2.0), gt=0.0)  # D16: |w_r| per axis (roll, pitch, yaw)
@@ -317,9 +326,38 @@ class GeometricBaselineGains:
 
 
 @dataclass(frozen=True)
+class IndiBaselineGains:
+    """Gains of the ``indi`` baseline (flatness feed-forward position loop, incremental
+    nonlinear dynamic inversion of the thrust vector and of the angular acceleration;
+    ``offboard.control.indi``). A gain left out (None) is scaled to the vehicle there."""
+
+    pos_p_1_s2: Optional[Vec3] = _f(None, ge=0.0)  # commanded acceleration per m of position error [1/s^2]
+    pos_d_1_s: Optional[Vec3] = _f(None, ge=0.0)  # per m/s of velocity error [1/s]
+    pos_i_1_s3: Vec3 = _f((0.0, 0.0, 0.0), ge=0.0)  # per m s of integrated position error [1/s^3]; 0: none
+    pos_i_max_m_s2: float = _f(3.0, ge=0.0)  # |integral term| bound per axis [m/s^2]
+    att_p_1_s: Optional[Vec3] = _f(None, ge=0.0)  # rate setpoint per rad of tilt (roll, pitch) and yaw error [1/s]
+    rate_p_1_s: Optional[Vec3] = _f(None, gt=0.0)  # angular acceleration per rad/s of rate error [1/s]
+    # bound of the attitude P's rate (feed-forward apart); None: only the braking bound
+    # sqrt(2 alpha_brake angle) of offboard.control.indi
+    rate_max_rad_s: Optional[Vec3] = _f(None, gt=0.0)
+    # cut-offs of the second-order Butterworth low-passes, each held at a quarter of the
+    # controller's rate at most: the angular loop's (gyro derivative and torque estimate alike)
+    filter_hz: float = _f(10.0, gt=0.0)
+    # and the position loop's (velocity derivative and thrust-vector estimate alike)
+    accel_filter_hz: float = _f(3.0, gt=0.0)
+    outer_indi: bool = True  # False: the thrust vector from the nominal model, m (g e3 - a_cmd) (NED)
+    # factors on the gains as given above or scaled (what `offboard tune` searches)
+    pos_p_scale: float = _f(1.0, gt=0.0)
+    pos_d_scale: float = _f(1.0, gt=0.0)
+    att_p_scale: float = _f(1.0, gt=0.0)
+    rate_p_scale: float = _f(1.0, gt=0.0)
+
+
+@dataclass(frozen=True)
 class BaselineGains:
     px4: PX4BaselineGains = PX4BaselineGains()
     geometric: GeometricBaselineGains = GeometricBaselineGains()
+    indi: IndiBaselineGains = IndiBaselineGains()
 
 
 @dataclass(frozen=True)

@@ -503,7 +503,8 @@ def write_plots(result: dict, out_dir: Path) -> list[Path]:
     paths = []
     styles = {"abc_aftsmc": ("tab:blue", "--"), "abc_aftsmc_paper": ("tab:cyan", ":"),
               "euler_ftsmc": ("tab:red", "-"), "px4_cascade": ("tab:green", "-"),
-              "geometric": ("tab:purple", "-"), "geometric_integral": ("tab:orange", "-")}
+              "geometric": ("tab:purple", "-"), "geometric_integral": ("tab:orange", "-"),
+              "indi": ("tab:brown", "-")}
     for sc in dict.fromkeys(r["scenario"] for r in result["rows"]):
         rs = [r for r in result["rows"] if r["scenario"] == sc and r["run"] == 0]
         att = rs[0]["kind"] == "attitude"

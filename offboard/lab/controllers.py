@@ -1,7 +1,7 @@
 """The controllers ``offboard compare`` and ``offboard tune`` fly, each built by name from one
 config (docs/comparison.md): the paper's cascade (as tuned, and as published), the Euler-angle
-FTSMC, the PX4 cascade, the geometric SE(3) controller with and without its integral; and the
-actuator limits every one of them meets alike.
+FTSMC, the PX4 cascade, the geometric SE(3) controller with and without its integral, INDI with
+flatness feed-forward; and the actuator limits every one of them meets alike.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import numpy as np
 from offboard.config import load_config
 
 
-CONTROLLERS = ("abc_aftsmc", "abc_aftsmc_paper", "euler_ftsmc", "px4_cascade", "geometric", "geometric_integral")
+CONTROLLERS = ("abc_aftsmc", "abc_aftsmc_paper", "euler_ftsmc", "px4_cascade", "geometric", "geometric_integral",
+               "indi")
 OURS = "abc_aftsmc"
 OURS_PUBLISHED = "abc_aftsmc_paper"  # ours too: never the "best baseline"
 # "ours as published": the cascade with the position and attitude sections of this preset
@@ -97,6 +98,9 @@ def make_controller(name: str, cfg):
     if name == "geometric_integral":
         from offboard.control.geometric import GeometricIntegral
         return GeometricIntegral(cfg)
+    if name == "indi":
+        from offboard.control.indi import IndiFlatness
+        return IndiFlatness(cfg)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
