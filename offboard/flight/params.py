@@ -79,12 +79,17 @@ class SafetyParams:
     failsafe_mode: Literal["land", "hold"] = "land"
     # sustained saturation (offboard.flight.loop.SaturationWatch): in flight, when more than
     # saturation_fraction_max of the cycles of the last saturation_window_s are saturated
-    # (cascade thrust/tilt/torque clamps, the guard's thrust limit, or a position error
-    # beyond saturation_err_m: with rate setpoints the vehicle's own mixer saturates out of
-    # our sight), land rather than fight. saturation_fraction_max = 1 turns it off.
+    # (cascade thrust/tilt/torque clamps, the guard's thrust limit, a position error beyond
+    # saturation_err_m or an attitude error beyond saturation_att_err: with rate setpoints
+    # the vehicle's own mixer saturates out of our sight), land rather than fight.
+    # saturation_fraction_max = 1 turns it off.
     saturation_window_s: float = _f(2.0, gt=0.0)
     saturation_fraction_max: float = _f(0.8, gt=0.0, le=1.0)
     saturation_err_m: float = _f(0.3, gt=0.0)
+    # and an attitude error |vec(q_e)| beyond this counts as off the track too (0.25: 29 degrees
+    # from the attitude asked for; a weak rotor the position loop compensates shows here first,
+    # the heading given up to hold the position)
+    saturation_att_err: float = _f(0.25, gt=0.0, le=1.0)
 
     @property
     def tilt_max_rad(self) -> float:

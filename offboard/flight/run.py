@@ -363,7 +363,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
             if new_state and out is not None and cmd is not None and act.phase in TRACK_PHASES \
                     and not act.ground_hold:
                 lim = out.limits
-                off_track = float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m
+                off_track = (float(np.linalg.norm(out.e_pos_ned_m)) > sp.saturation_err_m
+                             or float(np.linalg.norm(out.e_att)) > sp.saturation_att_err)
                 sat_reason = satwatch.observe(t_cycle, off_track if step.carry_reference else bool(
                     lim.thrust_clamped or lim.tilt_clamped or lim.torque_clamped
                     or cmd.thrust_norm >= sp.thrust_max_norm or off_track))
