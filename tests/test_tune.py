@@ -279,7 +279,9 @@ def test_two_processes_on_one_storage_run_one_study(tmp_path):
     from optuna.trial import TrialState
 
     url = f"sqlite:///{tmp_path / 'shared.db'}"
-    procs = [subprocess.Popen(_cmd(tmp_path / f"w{k}", 4, "--storage", url, "--json"), env=_env(),
+    # 10 trials: enough that the first worker is still at it when the second has started (with
+    # 4 the first could finish them all while the second was still importing)
+    procs = [subprocess.Popen(_cmd(tmp_path / f"w{k}", 10, "--storage", url, "--json"), env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
     outs = []
     for p in procs:
@@ -292,7 +294,7 @@ def test_two_processes_on_one_storage_run_one_study(tmp_path):
     trials = _trials(tmp_path, url)
     assert {t.number for t in trials} == mine[0] | mine[1]  # total = sum
     finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
-    assert 4 <= len(finished) <= 5  # each stops once 4 are finished (one may be mid-trial then)
+    assert 10 <= len(finished) <= 11  # each stops once 10 are finished (one may be mid-trial then)
 
 
 def test_compare_flies_a_controller_with_its_tuned_preset(tmp_path, capsys):
