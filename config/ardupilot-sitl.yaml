@@ -23,6 +23,7 @@ attitude:
   phi: 0.1                         # kept as flown (see position)
   dead_zone: 0.02
   rate_ff: filter
+  desaturation: none               # as flown against the real firmware (D23 off)
 
 mission:
   set_guid_options: true           # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust

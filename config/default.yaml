@@ -33,6 +33,7 @@ attitude:
   K_hat0: [0.5, 0.5, 0.5]
   anti_windup: true                # D14: K_hat held while the rotors saturate
   leak_1_s: 0.5                    # D15: K_hat decays back to K_hat0 (docs/control.md)
+  desaturation: priority           # D23: torque output: the wrench sent is one the rotors can make
   rate_ff: model                   # D12, D21: w_d from the law's own derivative along the model (docs/control.md)
 
 sim:

@@ -51,6 +51,7 @@ attitude:
   phi: 0.1                         # kept as flown (see position)
   dead_zone: 0.02
   rate_ff: filter
+  desaturation: none               # as flown against the real firmware (D23 off)
   gamma1: 1.2                      # manifold bandwidth 4.5 rad/s (attitude.manifold_bandwidth_rad_s)
   gamma2: 3.5
   filter_wn_rad_s: 15.0

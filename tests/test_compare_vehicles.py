@@ -39,9 +39,10 @@ def test_every_scenario_on_each_vehicle_with_the_extra_overrides(tmp_path, monke
         assert r["failure"] is None
         assert (r["level_s"] is None) == (r["tilt_max_after_level_deg"] is None)
         assert (r["att_ok_s"] is None) == (r["att_err_max_after_ok_deg"] is None)
-    # 20 degrees off: the racer (196 rad/s^2) is level within 0.4 s (then tilted by its position loop), the heavy quad (60 ms motors) is not
+    # 20 degrees off: the racer (196 rad/s^2) is level within 0.4 s (then tilted by its position
+    # loop); the heavy quad (60 ms motors: a manifold 1.6 times slower, docs/vehicles.md) later
     assert racer["level_s"] is not None and racer["level_s"] < 0.4 and racer["tilt_max_after_level_deg"] < 10.0
-    assert heavy["level_s"] is None and heavy["att_ok_s"] is None
+    assert heavy["level_s"] is None or heavy["level_s"] > racer["level_s"] + 0.1
     assert "| tilted [racer_250] | abc_aftsmc |" in cmp.vehicle_table(res)
 
 

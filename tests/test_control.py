@@ -401,6 +401,38 @@ def test_D14_rotors_saturated_flag_matches_the_allocation():
     assert seen == {True, False}  # both cases were exercised
 
 
+def test_D23_the_wrench_sent_is_the_priority_mixers_and_within_the_rotor_limits():
+    from offboard.core.allocation import Mixer
+
+    v = VehicleParams()
+    cfg = Config(vehicle=v)
+    law = Cascade(cfg)  # desaturation "none": the law's own wrench
+    sent = Cascade(dataclasses.replace(cfg, attitude=dataclasses.replace(cfg.attitude, desaturation="priority")))
+    mixer = Mixer(v, "priority")
+    rng = np.random.default_rng(5)
+    lo, hi = v.rotor_speed_min_rad_s ** 2, v.rotor_speed_max_rad_s ** 2
+    n_sat = 0
+    for _ in range(200):
+        k = rng.uniform(0.0, 1.0) ** 3
+        q = np.array([1.0, *rng.normal(0, k, 3)])
+        st = VehicleState(0.0, rng.normal(0, k, 3), rng.normal(0, k, 3), q / np.linalg.norm(q), rng.normal(0, k, 3))
+        ref = ref_at(p=rng.normal(0, k, 3))
+        law.reset()
+        sent.reset()
+        a, b = law.update(st, ref, 0.01), sent.update(st, ref, 0.01)
+        assert b.limits.rotors_saturated == a.limits.rotors_saturated  # D14 sees the law's wrench
+        if a.limits.rotors_saturated:
+            n_sat += 1
+            made = mixer.allocate(a.thrust_n, a.torque_frd_nm).wrench
+            np.testing.assert_allclose([b.thrust_n, *b.torque_frd_nm], made, rtol=1e-9, atol=1e-9)
+            w2 = _rotor_speeds_sq(v, b.thrust_n, b.torque_frd_nm)
+            assert np.all(w2 >= lo - 1e-9 * hi) and np.all(w2 <= hi * (1 + 1e-9))
+        else:
+            assert b.thrust_n == a.thrust_n
+            np.testing.assert_array_equal(b.torque_frd_nm, a.torque_frd_nm)
+    assert n_sat > 20 and 200 - n_sat > 5  # both cases were exercised
+
+
 @pytest.mark.parametrize("anti_windup", [False, True])
 def test_D14_K_hat_and_n_hat_held_while_the_rotors_saturate(anti_windup):
     cfg = Config()

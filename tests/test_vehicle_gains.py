@@ -33,7 +33,7 @@ def rule_by_hand(v, alpha, rate_hz=None, K_hat0=0.5):
     manifold bandwidth, the reaching gains (D19) and the outer poles (D20)."""
     w_m = 1.0 / v.motor_time_constant_s
     c_max = min(0.5 * w_m, 0.25 * rate_hz) if rate_hz else 0.5 * w_m
-    w_s = min(7.7, w_m / 6.4, math.sqrt(alpha[0] / 0.2), 0.8 * c_max)
+    w_s = min(7.7, w_m / 3.5, math.sqrt(alpha[0] / 0.2), 0.8 * c_max)
     K_max = min(10.0, 0.75 * alpha[0])
     c0 = min(2.0 * w_s, 0.8 * c_max)
     K0 = min(K_hat0, 0.5 * K_max)
@@ -162,7 +162,7 @@ def test_outer_poles_from_one_bandwidth(name):
 def test_binding_limits_per_vehicle():
     b = {n: vehicle_gains(load_vehicle(f"config/vehicles/{n}.yaml"), G)["inputs"]["binding"] for n in ZOO}
     assert b["half_authority_3kg"] == "authority"  # 5.9 rad/s: sqrt(6.93 / 0.2)
-    assert b["heavy_8kg"] == "motor"  # 60 ms: 16.7 / 6.4 = 2.6 rad/s
+    assert b["heavy_8kg"] == "motor"  # 60 ms: 16.7 / 3.5 = 4.76 rad/s
     assert b["px4_sih_quad"] == "motor"  # SIH_T_TAU 50 ms
 
 

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from offboard.core.allocation import ThrustCurve, allocation_matrix
+from offboard.core.allocation import Mixer, ThrustCurve, allocation_matrix
 from offboard.control.attitude import AFTSMC
 from offboard.control.position import AccelerationObserver, AdaptiveBackstepping, attitude_from_b3_yaw
 from offboard.control.reference import AttitudeReferenceLimiter
@@ -187,6 +187,10 @@ class Cascade:
         self._alloc_rows = tuple(tuple(float(x) for x in row) for row in np.linalg.inv(allocation_matrix(v)))
         self._w2_lo, self._w2_hi = v.rotor_speed_min_rad_s ** 2, v.rotor_speed_max_rad_s ** 2
         self._aw_pos, self._aw_att = cfg.position.anti_windup, cfg.attitude.anti_windup
+        # D23: a wrench the rotors cannot make is sent as the one a priority mixer makes of it
+        # (with the rates and attitude outputs only the thrust is sent: it is the thrust the
+        # autopilot's own allocator would leave)
+        self._desat = Mixer(v, "priority") if cfg.attitude.desaturation == "priority" else None
         self.reset()
 
     def reset(self) -> None:
@@ -293,6 +297,11 @@ class Cascade:
                 rotors_sat = True
                 break
         self._rotors_sat, self._pos_sat = rotors_sat, tilt_c or thrust_c
+        if rotors_sat and self._desat is not None:  # D23: the wrench a priority mixer makes of it
+            wrench = self._desat.allocate(F, np.array(tau)).wrench.tolist()
+            F, tau = wrench[0], (wrench[1], wrench[2], wrench[3])
+            if d_obs is not None:  # the observer integrates the force that is applied
+                self.observer.command(q, F)
         # thrust_norm: ThrustCurve.to_norm, inlined with its constants
         fn = min(max(F / self._curve_max, 0.0), 1.0)
         k = self._curve_k

@@ -15,11 +15,11 @@ the manifold bandwidth w_s = 7.7 rad/s on paper_3kg) and scales it to the vehicl
     c_max    = min(0.5 w_motor, 0.25 rate_hz)      (D19) the reaching loop's gain
                mu1 + K_hat / phi at the clamp: below the rotors, and c dt a quarter of the
                explicit-Euler limit at the loop rate
-    w_s      = min(7.7, w_motor / 6.4, sqrt(alpha_xy / 0.2), 0.8 c_max, 0.65 w_rate_loop)
-               the manifold bandwidth (attitude.manifold_bandwidth_rad_s): below the rotors'
-               lag, low enough that a 0.2 rad error at w_s needs no more than the authority,
-               below the reaching loop, and inside the autopilot's rate loop when it closes
-               the rates
+    w_s      = min(7.7, w_motor / 3.5, sqrt(alpha_xy / 0.2), 0.8 c_max, 0.65 w_rate_loop)
+               the manifold bandwidth (attitude.manifold_bandwidth_rad_s): the rotors' lag
+               costs at most 16 degrees of phase there (atan(1 / 3.5)), low enough that a
+               0.2 rad error at w_s needs no more than the authority, below the reaching
+               loop, and inside the autopilot's rate loop when it closes the rates
     gamma1, gamma2 = (2, 6) * w_s / 7.7,  eps = 0.1
     K_max    = min(10, 0.75 alpha_xy)          the switching gain cannot ask beyond the rotors
     c0       = min(2 w_s, 0.8 c_max)            (D19) the reaching gain at rest (K_hat = K0)
@@ -93,7 +93,7 @@ def vehicle_gains(v: VehicleParams, gravity_m_s2: float, rate_loop_bandwidth_rad
     if rate_hz is not None:
         reach["rate"] = 0.25 * rate_hz
     c_max = min(reach.values()) if reach else 50.0  # neither bounds it: 50 rad/s
-    limits = {"default": DEFAULT_BANDWIDTH_RAD_S, "motor": w_motor / 6.4, "authority": math.sqrt(a_xy / 0.2),
+    limits = {"default": DEFAULT_BANDWIDTH_RAD_S, "motor": w_motor / 3.5, "authority": math.sqrt(a_xy / 0.2),
               "reaching": 0.8 * c_max}
     if not math.isfinite(w_motor):  # no motor lag: no limit from the rotors
         del limits["motor"]

@@ -132,6 +132,10 @@ class AttitudeGains:
     ref_acc_max_rad_s2: Vec3 = _f((20.0, 20.0, 4.0), gt=0.0)  # D16: |w_r_dot| per axis
     ref_tilt_priority_deg: float = _f(10.0, gt=0.0)  # D16: heading waits while the tilt error >> this
     torque_max_nm: Optional[Vec3] = _f(None, gt=0.0)  # None: no clamp beyond allocation
+    # D23 (ours): a wrench the rotors cannot make is desaturated in the controller as PX4's
+    # allocator does (roll/pitch, then thrust, then yaw) before it is sent, so a vehicle whose
+    # mixer or ESCs only clip gets the wrench a priority mixer makes
+    desaturation: Literal["priority", "none"] = "none"
 
     @property
     def r(self) -> float:
