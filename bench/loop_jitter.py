@@ -77,7 +77,7 @@ def main() -> None:
     if args.probe:  # the floor, run as a process beside the demo
         print(json.dumps(sleep_probe(float(args.probe[0]), float(args.probe[1]), int(args.probe[2]))))
         return
-    from offboard.cli.fly import realtime_priorities
+    from offboard.cli.flight_run import realtime_priorities
 
     prio, _ = realtime_priorities(args.realtime, lambda s: print(s, file=sys.stderr))
     if args.host_gaps:

@@ -333,6 +333,9 @@ def _flight(cfg: Config, controller, duration_s: float | None, progress, plant):
                 sat = alloc.saturated
             else:
                 plant.set_input(alloc)
+            # a controller that desaturates its own wrench (D23) sends one the rotors can make:
+            # its step still counts as saturated when it says the wrench it asked for was not
+            sat = sat or out.limits.rotors_saturated
         else:
             tq = out.torque_frd_nm
             plant.set_input((out.thrust_n, *(tq.tolist() if type(tq) is np.ndarray else tq)))

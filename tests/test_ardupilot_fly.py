@@ -16,7 +16,8 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
+from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
+from offboard.flight.procs import free_udp_port  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")

@@ -329,7 +329,8 @@ def test_slow_subscriber_does_not_stall_the_loop_and_lost_ground_station_lands(r
     subscriber in another session sleeps 20 ms in its handler; the ground station's token then
     goes away and the controller lands (bus.on_ground_station_lost=land)."""
     from offboard.bus.zenoh_bus import BusClient
-    from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+    from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command
+    from offboard.flight.procs import free_udp_port
 
     results = {}
     for name in ("without", "with"):

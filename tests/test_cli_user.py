@@ -230,7 +230,8 @@ def test_a_preset_without_extends_gets_a_note_the_bundled_ones_do_not(tmp_path, 
 # --- demo: --set on both sides, the rate said -----------------------------------------------
 
 def test_demo_set_of_a_vehicle_key_goes_to_the_bundled_vehicle_too():
-    from offboard.cli.fly import demo_vehicle_sets, vehicle_command  # noqa: I001
+    from offboard.cli.flight_run import vehicle_command
+    from offboard.cli.fly import demo_vehicle_sets
 
     said = []
     extra = demo_vehicle_sets(["vehicle.mass_kg=4.5", "attitude.gamma1=3", "sim.plant_mass_scale=1.1",

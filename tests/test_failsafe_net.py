@@ -25,7 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from offboard.cli.fly import free_udp_port, start_vehicle, stop_vehicle, vehicle_command
+from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
+from offboard.flight.procs import free_udp_port
 
 pytestmark = pytest.mark.network
 

@@ -93,7 +93,7 @@ def test_link_pins_the_autopilot_address_and_counts_a_second_source(signed):
     import time
 
     from offboard.mavlink import link as L
-    from offboard.cli.fly import free_udp_port
+    from offboard.flight.procs import free_udp_port
     from offboard.mavlink.signing import signing_timestamp
 
     key = bytes(range(32))

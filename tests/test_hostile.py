@@ -95,7 +95,7 @@ def test_aggregator_takes_random_telemetry_and_keeps_a_valid_state(items, noise)
 
 @pytest.fixture(scope="module")
 def face():
-    from offboard.cli.fly import free_udp_port
+    from offboard.flight.procs import free_udp_port
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle
@@ -197,7 +197,7 @@ def test_yaml_loader_random_trees(tmp_path_factory, tree):
 
 @pytest.fixture(scope="module")
 def signed_face():
-    from offboard.cli.fly import free_udp_port
+    from offboard.flight.procs import free_udp_port
     from offboard.config import load_config
     from sim_bridge.mavlink_face import MavlinkFace
     from sim_bridge.vehicle import SimVehicle

@@ -2,7 +2,8 @@
 read with ``ast`` from the source (nothing imported).
 
 - Module-level imports (the ones at the top of a module, run when it is imported) form no
-  cycle between modules.
+  cycle between modules, and neither do all imports (lazy ones inside functions included):
+  two modules that need each other share a third below both.
 - All imports, including those inside functions (the CLI imports its commands lazily, to
   start fast), form no cycle between packages, and every arrow between two packages points
   down the layers: an edge imports the core, never the other way.
@@ -138,6 +139,18 @@ def test_the_walk_sees_the_project():
 def test_no_cycle_between_modules_at_import_time():
     graph = {m: {t for t, top in e if top} for m, e in EDGES.items()}
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_no_cycle_between_modules_counting_lazy_imports():
+    graph = {m: {t for t, _top in e} for m, e in EDGES.items()}
+    assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_the_lazy_cycle_check_can_fail():
+    """The walk sees a cycle made only of lazy imports (as one between cli.fly and cli.sitl
+    would be)."""
+    assert _cycle({"a": {"b"}, "b": {"a"}}) == ["a", "b", "a"]
+    assert ("offboard.cli.sitl", False) in EDGES["offboard.cli.fly"]
 
 
 def test_no_cycle_between_packages_counting_lazy_imports():

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from offboard.cli.fly import free_udp_port
+from offboard.flight.procs import free_udp_port
 
 try:
     import mavsdk.asyncio  # noqa: F401
@@ -87,7 +87,7 @@ def test_sigint_mid_flight_backend_mavsdk_leaves_the_vehicle_landing(tmp_path):
     import select
     import time
 
-    from offboard.cli.fly import start_vehicle, stop_vehicle, vehicle_command
+    from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command
     from test_fly import SHORT, _listen_mode
 
     port = free_udp_port()

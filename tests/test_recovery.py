@@ -68,7 +68,7 @@ def _recovery(extra, duration_s=15.0):
 @pytest.mark.parametrize("mixer", ["priority", "clip"])
 def test_D18_half_authority_recovers_from_60_30_without_a_second_flip(mixer):
     """Default preset, nothing else set: within 0.01 rad by 3 s, never again above 10 deg.
-    (Without D18 the position loop's tilt reverses at the clamp and the vehicle flips again;
+    (Without D18 the position loop's tilt reverses at the clamp: 8 degrees after converging;
     with the `clip` mixer it holds because D23 sends only a wrench the rotors can make.)"""
     t_ok, after_deg, e_end = _recovery(START + [f"sim.mixer={mixer}"])
     assert t_ok < 3.0 and after_deg < 10.0 and e_end < 0.1
@@ -138,3 +138,14 @@ def test_D18_off_the_half_authority_178_deg_recovery_flips_again():
                                  "trajectory.center_ned_m=[0, 0, -50]", "sim.initial.pos_ned_m=[0, 0, -50]",
                                  "sim.initial.rpy_deg=[178, 0, 0]", "position.approach_speed_m_s=null"])
     assert after_deg > 90.0
+
+
+def test_D23_steps_count_as_saturated_where_the_law_asked_beyond_the_rotors():
+    """With D23 the wrench sent is one the rotors can make, so the vehicle's mixer has nothing
+    to desaturate; the step still counts as saturated from the controller's own flag. On the
+    priority mixer the flight is the same with and without D23, so is the fraction (about a
+    third of the steps from 60/30), where the mixer's count alone would give nearly none."""
+    start = PAPER_60_30[:-1]  # the vehicle's priority mixer
+    fractions = [run_closed_loop(load_config("config/default.yaml", start + [f"attitude.desaturation={d}"]),
+                                 duration_s=6.0).figures.saturated_fraction for d in ("priority", "none")]
+    assert fractions[0] == pytest.approx(fractions[1], abs=0.02) and fractions[0] > 0.2

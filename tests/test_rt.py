@@ -91,7 +91,7 @@ def test_not_permitted_fly_and_vehicle_give_one_line_and_exit_2():
     assert v.returncode == 2 and len(vlines) == 1 and "--realtime=20: SCHED_FIFO not permitted" in vlines[0], v.stderr
     # demo/fleet's default `auto`: a note, then normal scheduling (0, 0) instead of an error
     a = _run(pre + [sys.executable, "-c",
-                    "from offboard.cli.fly import realtime_priorities; print(realtime_priorities('auto', print))"])
+                    "from offboard.cli.flight_run import realtime_priorities; print(realtime_priorities('auto', print))"])
     out = a.stdout.strip().splitlines()
     assert a.returncode == 0 and out[-1] == "(0, 0)" and out[0].startswith("note: real-time scheduling not permitted")
 
@@ -129,7 +129,7 @@ def test_auto_realtime_only_when_each_loop_has_a_cpu():
     once, so ``auto`` falls back to normal scheduling and says why."""
     import os
 
-    from offboard.cli.fly import realtime_priorities
+    from offboard.cli.flight_run import realtime_priorities
 
     said = []
     cpus = len(os.sched_getaffinity(0))

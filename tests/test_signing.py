@@ -174,7 +174,7 @@ def test_replayed_frames_of_the_signed_controller_are_dropped(sim_vehicle, key_f
     """A relay between the two captures every frame the signed controller sends; once the
     flight is over (landed, disarmed) the capture is replayed at the vehicle: nothing of it
     is handled, the vehicle stays disarmed on the ground."""
-    from offboard.cli.fly import free_udp_port
+    from offboard.flight.procs import free_udp_port
     from offboard.lab.relay import Impairment, Relay
 
     ctrl_port = free_udp_port()

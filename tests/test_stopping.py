@@ -266,7 +266,7 @@ def test_a_child_in_its_own_session_dies_with_its_killed_parent(tmp_path):
     SIGKILL to the parent, and the vehicle still stops (PR_SET_PDEATHSIG), writing its end."""
     parent_code = (
         "import sys, time\n"
-        "from offboard.cli.fly import free_udp_port, start_vehicle, vehicle_command\n"
+        "from offboard.cli.flight_run import start_vehicle, vehicle_command\nfrom offboard.flight.procs import free_udp_port\n"
         f"p, info = start_vehicle(vehicle_command(free_udp_port(), 'px4', 'config/default.yaml', {str(tmp_path)!r}))\n"
         "print(p.pid, flush=True)\n"
         "time.sleep(60)\n")

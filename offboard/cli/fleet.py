@@ -70,8 +70,8 @@ def controller_command(i: int, udp_port: int, endpoint: str, config: str, east_m
 
 def cmd_fleet(args) -> int:
     from offboard.cli.common import resolve_config
-    from offboard.cli.fly import (Interrupt, realtime_priorities, start_vehicle, stop_vehicle,
-                                  vehicle_command)
+    from offboard.cli.flight_run import (Interrupt, realtime_priorities, start_vehicle, stop_vehicle,
+                                         vehicle_command)
     from offboard.flight.procs import free_udp_port, popen_own_group, wait_vehicle_down
 
     if not 1 <= args.vehicles <= 16:
@@ -304,7 +304,7 @@ def _print_watch(table: dict, alive: set, t: float, tty: bool) -> None:
 
 def add_subcommands(sub) -> None:
     from offboard.cli.common import add_config_args
-    from offboard.cli.fly import add_realtime_arg
+    from offboard.cli.flight_run import add_realtime_arg
 
     f = sub.add_parser("fleet", help="N bundled vehicles and N controllers on one Zenoh router")
     f.add_argument("--vehicles", type=int, default=3, metavar="N", help="how many vehicles, 1..16 (default %(default)s)")

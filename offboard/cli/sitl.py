@@ -47,7 +47,7 @@ PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
 def _flight_setup(config: str, overrides: list, args):
     """The flight config of a SITL demo (the controller's real-time priority in it when it gets
     one), the log, the priority for the firmware's process and the output folder."""
-    from offboard.cli.fly import check_bus, load_flight, realtime_priorities, stderr_log
+    from offboard.cli.flight_run import check_bus, load_flight, realtime_priorities, stderr_log
 
     fcfg = load_flight(config, overrides)
     check_bus(fcfg, args.backend)
@@ -63,7 +63,7 @@ def _flight_setup(config: str, overrides: list, args):
 def cmd_demo_sitl(args) -> int:
     from offboard.lab import sitl as S
     from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.fly import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
+    from offboard.cli.flight_run import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
     from offboard.lab.sitl_ready import DEFAULT_TIMEOUT_S, NotReady, wait_ardupilot_ready
 
     if args.backend != "pymavlink":
@@ -239,7 +239,7 @@ class BundledPhysics:
 def cmd_demo_px4_sitl(args) -> int:
     from offboard.lab import sitl as S
     from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.fly import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
+    from offboard.cli.flight_run import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
     from offboard.lab.sitl_ready import PX4_TIMEOUT_S, NotReady, wait_px4_ready
 
     if args.output not in PX4_SITL_DEMO_RATE_HZ:

@@ -5,7 +5,7 @@ Ctrl-C in a terminal sends SIGINT to the whole foreground process group. A bundl
 in that group would stop at once (its SIGINT ends it), while its controller still tries to
 land it. So every child is started in a session of its own (:func:`popen_own_group`): only
 the parent gets the Ctrl-C, and it decides the order: the controller lands the vehicle first
-(its own SIGINT handling, ``offboard.cli.fly``), the parent waits until the vehicle is down
+(its own SIGINT handling, ``offboard.cli.flight_run``), the parent waits until the vehicle is down
 (:func:`wait_vehicle_down`, from the vehicle's ``vehicle.jsonl``), then stops it.
 
 A child out of the terminal's group no longer dies with its parent's group either: it asks

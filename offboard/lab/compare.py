@@ -20,7 +20,8 @@ the same for every controller:
 - ``reach_time_s``: when the error (position, or attitude in attitude-only scenarios) enters
   and stays within the file's ``reach`` tolerance; None if it never does;
 - ``torque_tv``: total variation of the commanded torque per second [N m/s];
-- ``saturated_fraction``: control steps with rotor saturation;
+- ``saturated_fraction``: control steps with rotor saturation (the vehicle's mixer desaturated the
+  wrench sent, or the controller says the wrench it asked for was beyond the rotors: D23);
 - ``failure``: None, ``nan`` (non-finite state or output), ``crash`` (ground contact faster
   than ``failure.crash_speed_m_s``), ``divergence`` (position error above
   ``failure.divergence_m`` after settling; attitude-only scenarios: attitude error above
