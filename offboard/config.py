@@ -311,9 +311,12 @@ def _fill_auto_gains(data: dict) -> None:
     rate_hz = ctrl.get("rate_hz", ControllerConfig.rate_hz)
     if not isinstance(rate_hz, (int, float)) or isinstance(rate_hz, bool) or rate_hz <= 0:
         rate_hz = None  # building the controller section says what is wrong with it
-    rule = vehicle_gains(vehicle, float(data.get("gravity_m_s2", 9.8)),
-                         bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None,
-                         rate_hz, k0)
+    try:
+        rule = vehicle_gains(vehicle, float(data.get("gravity_m_s2", 9.8)),
+                             bw if ctrl.get("output", ControllerConfig.output) in ("rates", "attitude") else None,
+                             rate_hz, k0)
+    except ValueError as exc:
+        raise ConfigError(f"vehicle: {exc}") from None
     for sec in auto:
         del data[sec]["gains"]
         for k, v in rule[sec].items():

@@ -76,6 +76,32 @@ def test_monte_carlo_stats_and_progress(capsys):
                                                                 if r["controller"] == "abc_aftsmc"]
 
 
+
+def test_monte_carlo_over_vehicles_flies_each_in_turn_and_names_every_crash():
+    """``vehicles``: draw k on vehicles[k % n], the vehicle in each row and in the table's
+    title, baselines on the base preset; ``extra`` reaches every flight; a crash has its draw,
+    time and speed."""
+    sset = cmp.load_scenarios(SCENARIOS)
+    mc = MC.monte_carlo(sset, 3, ["abc_aftsmc", "px4_cascade"], "paper", duration_s=1.5, seed=2, jobs=1,
+                        vehicles=["paper_3kg", "racer_250"])
+    assert [r["vehicle"] for r in mc["rows"] if r["controller"] == "abc_aftsmc"] == ["paper_3kg", "racer_250",
+                                                                                     "paper_3kg"]
+    assert mc["vehicles"] == ["paper_3kg", "racer_250"] and "on paper_3kg, racer_250 in turn" in MC.monte_carlo_table(mc)
+    assert mc["presets"]["px4_cascade"] == str(sset.base)
+    assert mc["crashes"] == [] and all(r["crash"] is None for r in mc["rows"])
+    # extra overrides reach every flight: a heavier plant, another error
+    heavy = MC.monte_carlo(sset, 1, ["abc_aftsmc"], "paper", duration_s=1.5, seed=2, jobs=1,
+                           extra=("vehicle=heavy_8kg",))
+    light = MC.monte_carlo(sset, 1, ["abc_aftsmc"], "paper", duration_s=1.5, seed=2, jobs=1)
+    assert heavy["rows"][0]["pos_rmse_settled_m"] != light["rows"][0]["pos_rmse_settled_m"]
+    # the published gains crash in nearly every draw (docs/comparison.md): each crash is listed
+    fall = MC.monte_carlo(sset, 2, ["abc_aftsmc_paper"], "paper", duration_s=6.0, seed=0, jobs=1)
+    crashed = [r for r in fall["rows"] if r["failure"] == "crash"]
+    assert len(crashed) == 2 and [c["draw"] for c in fall["crashes"]] == [r["run"] for r in crashed]
+    for c, r in zip(fall["crashes"], crashed):
+        assert c == {"controller": "abc_aftsmc_paper", "draw": r["run"], "vehicle": None, **r["crash"]}
+        assert 0.0 < c["t_s"] < 6.0 and c["speed_m_s"] > sset.crash_speed_m_s
+
 BAD = {
     "unknown top key": ("base: {base}\nfoo: 1\nscenarios: [{name: a, set: []}]\n", "foo: unknown key"),
     "bad override": ("base: {base}\nscenarios: [{name: a, set: ['sim.nope=1']}]\n", "scenarios[0] (a)"),

@@ -200,3 +200,11 @@ def test_simulate_json_carries_the_rule():
                           "--duration", "0.2", "--json"], capture_output=True, text=True, check=True)
     g = json.loads(out.stdout)["gains"]
     assert g["vehicle"] == "racer-250" and g["used"]["position"]["m"] == g["rule"]["position"]["m"]
+
+
+@pytest.mark.parametrize("w_max", [300.0, 630.0])  # thrust 0.22 and 0.99 of the weight
+def test_a_vehicle_that_cannot_hover_is_one_line_naming_the_vehicle(w_max):
+    bad = subprocess.run([sys.executable, "-m", "offboard.cli", "simulate", "--set",
+                          f"vehicle.rotor_speed_max_rad_s={w_max}"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
+    assert "(with --set): vehicle: the rotors leave no roll/pitch torque at hover" in bad.stderr

@@ -74,7 +74,7 @@ def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicl
         if scen not in names:
             raise UsageError(f"--monte-carlo: scenario {scen} not in {sset.path} (use --only NAME)")
         mc = MC.monte_carlo(sset, args.monte_carlo, ctrls, scen, args.duration or 30.0, args.seed, args.jobs, bar,
-                             presets=presets)
+                             presets=presets, vehicles=vehicles, extra=tuple(args.overrides))
         if out is not None:
             (out / "monte_carlo.json").write_text(json.dumps(mc, indent=1) + "\n")
             (out / "monte_carlo.md").write_text(MC.monte_carlo_table(mc) + "\n")

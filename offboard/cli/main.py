@@ -62,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated (default: %(default)s)")
     c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
     c.add_argument("--vehicles", default=None, metavar="NAMES",
-                   help="every scenario on each of these vehicles of config/vehicles (comma-separated, or all)")
+                   help="every scenario on each of these vehicles of config/vehicles (comma-separated, or all); "
+                        "with --monte-carlo the draws take them in turn")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one key in every scenario, after its own, e.g. --set sim.mixer=clip (repeatable)")
     c.add_argument("--duration", type=float, default=None, help="seconds, for every scenario (default: the file's)")
@@ -70,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default=None, help="folder for compare.md, compare.json and compare_<scenario>.png")
     c.add_argument("--monte-carlo", type=int, default=None, metavar="N",
                    help="N random draws of initial state and plant parameters around one scenario "
-                        "(--only NAME, default paper; --duration default 30 s)")
+                        "(--only NAME, default paper; --duration default 30 s); the JSON lists every crash "
+                        "(draw, time, speed)")
     c.add_argument("--seed", type=int, default=0, help="Monte Carlo generator seed (default: %(default)s)")
     c.add_argument("--preset", dest="presets", action="append", default=[], metavar="CONTROLLER=PRESET.yaml",
                    help="fly CONTROLLER with this preset instead of the scenario file's (its `presets:`, "

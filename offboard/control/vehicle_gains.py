@@ -85,6 +85,10 @@ def vehicle_gains(v: VehicleParams, gravity_m_s2: float, rate_loop_bandwidth_rad
     tau = hover_torque_authority_nm(v, gravity_m_s2)
     alpha = tuple(t / j for t, j in zip(tau, v.inertia_kg_m2))
     a_xy = min(alpha[0], alpha[1])
+    if not a_xy > 0.0:  # the rule scales everything from the torque left at hover
+        raise ValueError(f"the rotors leave no roll/pitch torque at hover (thrust_max_n {v.thrust_max_n:.3g} N "
+                         f"for a weight of {v.mass_kg * gravity_m_s2:.3g} N): gains: auto needs a vehicle "
+                         "that can hover with torque to spare")
     w_motor = math.inf if v.motor_time_constant_s <= 0.0 else 1.0 / v.motor_time_constant_s
     # the reaching loop (s_dot = -(mu1 + K/phi) s inside the boundary layer): at most half the
     # rotors' bandwidth and a quarter of the loop rate (discrete sliding mode: the layer must

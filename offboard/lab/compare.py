@@ -23,7 +23,7 @@ the same for every controller:
 - ``saturated_fraction``: control steps with rotor saturation (the vehicle's mixer desaturated the
   wrench sent, or the controller says the wrench it asked for was beyond the rotors: D23);
 - ``failure``: None, ``nan`` (non-finite state or output), ``crash`` (ground contact faster
-  than ``failure.crash_speed_m_s``), ``divergence`` (position error above
+  than ``failure.crash_speed_m_s``; ``crash``: ``{t_s, speed_m_s}`` of that contact, else None), ``divergence`` (position error above
   ``failure.divergence_m`` after settling; attitude-only scenarios: attitude error above
   ``failure.attitude_deg`` after ``judge_after_s``).
 """
@@ -229,6 +229,7 @@ def run_task(task: Task, flown: tuple | None = None) -> dict:
     att_settled = t >= att_settle
     fig = res.figures
     failure = None
+    crash = None  # the first impact faster than crash_v: when, and how fast
     if fig.nan or not np.all(np.isfinite(e_pos)):
         failure = "nan"
     else:
@@ -240,6 +241,7 @@ def run_task(task: Task, flown: tuple | None = None) -> dict:
         for k in np.nonzero(on[1:] & ~on[:-1])[0]:
             if float(np.linalg.norm(vel[k])) > crash_v:
                 failure = "crash"
+                crash = {"t_s": float(t[k + 1]), "speed_m_s": float(np.linalg.norm(vel[k]))}
                 break
         if failure is None:
             if att_mode:
@@ -278,6 +280,7 @@ def run_task(task: Task, flown: tuple | None = None) -> dict:
         "torque_tv": fin(fig.torque_tv),
         "saturated_fraction": fin(fig.saturated_fraction),
         "failure": failure,
+        "crash": crash,
         "sim_s": float(t[-1]) if len(t) else 0.0,
         "wall_s": wall,
         "trace": {"t": t[::stride].tolist(), "e_pos_m": e_pos[::stride].tolist(), "att_deg": att[::stride].tolist()},

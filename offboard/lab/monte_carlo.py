@@ -5,6 +5,7 @@ has enough of them. No I/O besides the worker processes of compare's pool."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -62,10 +63,18 @@ def _monte_carlo_rows(tasks: list, jobs: int, progress: Callable | None) -> list
 def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLLERS, scenario: str = "paper",
                 duration_s: float | None = 30.0, seed: int = 0, jobs: int | None = None,
                 progress: Callable | None = None, spec: MonteCarloSpec = MonteCarloSpec(),
-                presets: dict[str, str] | None = None) -> dict:
+                presets: dict[str, str] | None = None, vehicles: Sequence[str] | None = None,
+                extra: Sequence[str] = ()) -> dict:
     """N draws (numpy Generator seeded with ``seed``), each flown by every controller with its
-    own preset (``presets``, else the scenario file's, else its base)."""
+    own preset (``presets``, else the scenario file's, else its base). With ``vehicles``, draw k
+    flies ``vehicles[k % len(vehicles)]`` (``--set vehicle=NAME`` after the scenario's own
+    overrides; the mass and inertia scales then apply to that vehicle) and every controller
+    flies the file's base (its presets were tuned on the base vehicle), as compare's zoo
+    does; ``extra`` overrides go after the scenario's, before the draw's."""
     presets = presets or {}
+    vehicles = list(vehicles or ())
+    if vehicles:
+        sset = dataclasses.replace(sset, presets={})
     sc = next((s for s in sset.scenarios if s.name == scenario), None)
     if sc is None:
         raise ConfigError(f"{sset.path}: no scenario named {scenario}")
@@ -86,7 +95,8 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
         rpy = rng.uniform(-spec.rpy_deg, spec.rpy_deg, 3)
         ms, js = rng.uniform(*spec.mass_scale), rng.uniform(*spec.inertia_scale)
         f = rng.normal(0.0, spec.force_n, 2)
-        ov = sc.overrides + (f"sim.initial.pos_ned_m=[{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]",
+        vo = (f"vehicle={vehicles[k % len(vehicles)]}",) if vehicles else ()
+        ov = sc.overrides + vo + tuple(extra) + (f"sim.initial.pos_ned_m=[{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]",
                              f"sim.initial.vel_ned_m_s=[{v[0]:.6g}, {v[1]:.6g}, {v[2]:.6g}]",
                              f"sim.initial.rpy_deg=[{rpy[0]:.6g}, {rpy[1]:.6g}, {rpy[2]:.6g}]",
                              f"sim.plant_mass_scale={ms:.6g}", f"sim.plant_inertia_scale={js:.6g}",
@@ -97,6 +107,7 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
     rows = _monte_carlo_rows(tasks, jobs or min(2, os.cpu_count() or 1), progress)
     for r in rows:
         r.pop("trace", None)
+        r["vehicle"] = vehicles[r["run"] % len(vehicles)] if vehicles else None
     stats = {}
     for c in controllers:
         rs = [r for r in rows if r["controller"] == c]
@@ -117,7 +128,10 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
                     "rmse_p50_m": _finite(np.percentile(e, 50, method="higher")),
                     "rmse_p90_m": _finite(np.percentile(e, 90, method="higher")),
                     "rmse_max_m": _finite(e.max())}
+    crashes = [{"controller": r["controller"], "draw": r["run"], "vehicle": r["vehicle"], **r["crash"]}
+               for r in rows if r.get("crash")]
     return {"scenario": scenario, "n": n, "seed": seed, "duration_s": duration_s or sc.duration_s,
+            "vehicles": vehicles or None, "crashes": crashes,
             "presets": {c: str(presets.get(c, sset.preset_of(c))) for c in controllers},
             "success_rmse_m": spec.success_rmse_m, "stats": stats, "rows": rows}
 
@@ -129,7 +143,8 @@ def _finite(x) -> float | None:
 
 
 def monte_carlo_table(mc: dict) -> str:
-    lines = [f"Monte Carlo: {mc['n']} draws around `{mc['scenario']}` ({mc['duration_s']:g} s, seed {mc['seed']}); "
+    on = f" on {', '.join(mc['vehicles'])} in turn" if mc.get("vehicles") else ""
+    lines = [f"Monte Carlo: {mc['n']} draws around `{mc['scenario']}`{on} ({mc['duration_s']:g} s, seed {mc['seed']}); "
              f"success = no failure and settled RMSE <= {mc['success_rmse_m']} m", "",
              "| controller | success | failures | RMSE p50 [m] | RMSE p90 [m] | RMSE max [m] | why not |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
