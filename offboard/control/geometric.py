@@ -148,24 +148,31 @@ def lee_torque(R: tuple, Rd: tuple, W: Vec3, Wd: Vec3, Wd_dot: Vec3, J: Vec3, kR
     return tau, eR, eW, a
 
 
+def setup_thrust_vector_tracker(ctrl, cfg: Config, gains, gains_for_vehicle) -> None:
+    """What the rows that track a thrust vector share (this one and ``indi``): the vehicle's
+    mass, inertia and thrust curve, the gains (``gains``, else ``gains_for_vehicle(cfg,
+    thrust_max_n)``), the heading override, q_d's rate filter (D12) and the tilt limit."""
+    v = cfg.vehicle
+    ctrl.cfg = cfg
+    ctrl.curve = ThrustCurve.for_vehicle(v, cfg.gravity_m_s2)
+    t_max = cfg.position.thrust_max_n or min(v.thrust_max_n, ctrl.curve.thrust_max_n)
+    ctrl.gains = gains or gains_for_vehicle(cfg, t_max)
+    ctrl.mass_kg = v.mass_kg
+    ctrl.gravity = cfg.gravity_m_s2
+    ctrl.J = tuple(float(j) for j in v.inertia_kg_m2)
+    ctrl.yaw_override = None if cfg.position.yaw_deg is None else math.radians(cfg.position.yaw_deg)
+    ctrl.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
+    ctrl._cos_tilt = math.cos(ctrl.gains.tilt_max_rad)
+    ctrl._sin_tilt = math.sin(ctrl.gains.tilt_max_rad)
+
+
 class GeometricSE3:
     """Lee-Leok-McClamroch geometric controller with the rate feed-forward (module docstring)."""
 
     name = "geometric"
 
     def __init__(self, cfg: Config, gains: GeometricGains | None = None):
-        v = cfg.vehicle
-        self.cfg = cfg
-        self.curve = ThrustCurve.for_vehicle(v, cfg.gravity_m_s2)
-        t_max = cfg.position.thrust_max_n or min(v.thrust_max_n, self.curve.thrust_max_n)
-        self.gains = gains or GeometricGains.for_vehicle(cfg, t_max)
-        self.mass_kg = v.mass_kg
-        self.gravity = cfg.gravity_m_s2
-        self.J = tuple(float(j) for j in v.inertia_kg_m2)
-        self.yaw_override = None if cfg.position.yaw_deg is None else math.radians(cfg.position.yaw_deg)
-        self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
-        self._cos_tilt = math.cos(self.gains.tilt_max_rad)
-        self._sin_tilt = math.sin(self.gains.tilt_max_rad)
+        setup_thrust_vector_tracker(self, cfg, gains, GeometricGains.for_vehicle)
         self.reset()
 
     def reset(self) -> None:

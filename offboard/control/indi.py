@@ -91,10 +91,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from offboard.control.cascade import DesiredRateFilter
-from offboard.control.geometric import quat_to_rot, rot_to_quat
+from offboard.control.geometric import quat_to_rot, rot_to_quat, setup_thrust_vector_tracker
 from offboard.control.px4 import torque_max_nm
-from offboard.core.allocation import Mixer, ThrustCurve, allocation_matrix
+from offboard.core.allocation import Mixer, allocation_matrix
 from offboard.core.params import Config
 from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
@@ -317,18 +316,8 @@ class IndiFlatness:
 
     def __init__(self, cfg: Config, gains: IndiGains | None = None):
         v = cfg.vehicle
-        self.cfg = cfg
-        self.curve = ThrustCurve.for_vehicle(v, cfg.gravity_m_s2)
-        t_max = cfg.position.thrust_max_n or min(v.thrust_max_n, self.curve.thrust_max_n)
-        self.gains = gains or IndiGains.for_vehicle(cfg, t_max)
-        self.mass_kg = v.mass_kg
-        self.gravity = cfg.gravity_m_s2
-        self.J = tuple(float(j) for j in v.inertia_kg_m2)
-        self.yaw_override = None if cfg.position.yaw_deg is None else math.radians(cfg.position.yaw_deg)
-        self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
+        setup_thrust_vector_tracker(self, cfg, gains, IndiGains.for_vehicle)
         gn = self.gains
-        self._cos_tilt = math.cos(gn.tilt_max_rad)
-        self._sin_tilt = math.sin(gn.tilt_max_rad)
         # the inner loop: gyro derivative and torque estimate through one filter design
         self.f_wdot = Butterworth2(3, gn.filter_hz)
         self.f_tau = Butterworth2(3, gn.filter_hz)

@@ -400,6 +400,12 @@ def zoo_vehicles(sset: ScenarioSet) -> list[str]:
     return sorted(p.stem for p in (sset.base.parent / "vehicles").glob("*.yaml"))
 
 
+def on_the_zoo(sset: ScenarioSet) -> ScenarioSet:
+    """The scenario set as flown on the zoo's vehicles: the file's presets were tuned on its
+    base vehicle, so every controller flies the base (gains: auto)."""
+    return dataclasses.replace(sset, presets={})
+
+
 def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duration_s: float | None = None,
             jobs: int | None = None, progress: Callable | None = None, only: Iterable[str] | None = None,
             presets: dict[str, str] | None = None, vehicles: Iterable[str] | None = None,
@@ -414,8 +420,8 @@ def compare(sset: ScenarioSet, controllers: Iterable[str] = CONTROLLERS, duratio
     presets = presets or {}
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
     fleet = [(None, ())] if not vehicles else [(v, (f"vehicle={v}",)) for v in vehicles]
-    if vehicles:  # the file's presets were tuned on its base vehicle: on the zoo, the base (gains: auto)
-        sset = dataclasses.replace(sset, presets={})
+    if vehicles:
+        sset = on_the_zoo(sset)
     tasks = [Task(sc.name if v is None else f"{sc.name} [{v}]", c, str(presets.get(c, sset.preset_of(c))),
                   (*sc.overrides, *vo, *extra), duration_s or sc.duration_s, sc.judge_after_s, th)
              for v, vo in fleet for sc in sset.scenarios if only is None or sc.name in only for c in controllers]

@@ -5,7 +5,6 @@ has enough of them. No I/O besides the worker processes of compare's pool."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -74,7 +73,7 @@ def monte_carlo(sset: ScenarioSet, n: int, controllers: Iterable[str] = CONTROLL
     presets = presets or {}
     vehicles = list(vehicles or ())
     if vehicles:
-        sset = dataclasses.replace(sset, presets={})
+        sset = _cmp.on_the_zoo(sset)
     sc = next((s for s in sset.scenarios if s.name == scenario), None)
     if sc is None:
         raise ConfigError(f"{sset.path}: no scenario named {scenario}")
