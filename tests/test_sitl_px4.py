@@ -79,11 +79,12 @@ def test_px4_demo_from_the_ground_with_rates_lands_accepted(tmp_path):
     assert fig["sitl"]["readiness"]["params"] == pytest.approx({"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0})
     assert not pid_alive(fig["sitl"]["pid"])
     # from the ground: TAKEOFF began where the vehicle stood (PX4's height estimate drifts a few
-    # tenths on the ground) and climbed more than a metre from there
+    # tenths on the ground) and climbed the preset's takeoff_climb_m (1 m) from there, to within 5 cm
+    # (the climb's corner is a minimum-jerk stop; the vehicle reaches it within about 2 cm)
     takeoff = PHASE_CODE[Phase.TAKEOFF]
     with open(out / "flight.csv", newline="") as f:
         z = [float(r["pos_z"]) for r in csv.DictReader(f) if float(r["phase"]) == takeoff]
-    assert z and z[0] - min(z) > 1.0
+    assert z and z[0] - min(z) > 0.95, (z[0], min(z))
     console = (out / "sitl" / "px4.log").read_text(errors="replace")
     assert "Takeoff detected" in console and "Landing detected" in console  # PX4's own land detector
     assert list((out / "sitl" / "log").glob("*/*.ulg")), "PX4's ulog not copied"
