@@ -28,6 +28,8 @@ _EXPORTS = {
     "ConfigError": "offboard.config",
     "Config": "offboard.core.params",
     "Cascade": "offboard.control.cascade",
+    "Controller": "offboard.control.base",
+    "make_controller": "offboard.controllers",
     "make_trajectory": "offboard.core.trajectory",
     "Trajectory": "offboard.core.trajectory",
     "VehicleState": "offboard.core.types",

@@ -17,7 +17,7 @@ from offboard.core.geometry import normalize, q_conj, q_exp_rate, q_from_euler_r
 from offboard.core.metrics import FlightFigures, flight_figures
 from offboard.core.params import Config, SimConfig
 from offboard.core.trajectory import make_trajectory
-from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
+from offboard.core.types import ControlOutput, Reference, VehicleState
 from sim_bridge.dynamics import N_STATE, Plant, PlantParams, Truth
 
 
@@ -91,32 +91,6 @@ def hold_thrust_n(cfg: Config, state: VehicleState, hold_down_m: float) -> float
         return 0.1 * m * g
     az = -ar.alt_p_1_s2 * (float(state.pos_ned_m[2]) - hold_down_m) - ar.alt_d_1_s * float(state.vel_ned_m_s[2])
     return min(max(m * (g - az) / b3z, 0.1 * m * g), 2.0 * m * g)
-
-
-def attitude_step(controller, state: VehicleState, q_d, w_d, w_d_dot, thrust_n: float, dt_s: float) -> ControlOutput:
-    """One step of a controller's attitude part alone. Baselines have
-    ``update_attitude(state, q_d, w_d, w_d_dot, thrust_n, dt)``; the paper's cascade is driven
-    through its AFTSMC (``controller.attitude``) with the same inputs."""
-    fn = getattr(controller, "update_attitude", None)
-    if fn is not None:
-        return fn(state, q_d, w_d, w_d_dot, thrust_n, dt_s)
-    from offboard.control.attitude import AFTSMC
-
-    att = getattr(controller, "attitude", None)
-    if not isinstance(att, AFTSMC):
-        raise TypeError(f"{type(controller).__name__}: no attitude-only interface")
-    if not state.is_finite():
-        z = np.zeros(3)
-        return ControlOutput(False, 0.0, 0.0, z, z, np.asarray(q_d, dtype=float))
-    a = att.update(state.q_wxyz, state.rate_frd_rad_s, q_d, w_d, w_d_dot, dt_s)
-    curve = getattr(controller, "curve", None)
-    return ControlOutput(
-        valid=math.isfinite(float(a.torque_frd_nm.sum() + a.rate_cmd_frd_rad_s.sum())),
-        thrust_n=thrust_n, thrust_norm=curve.to_norm(thrust_n) if curve is not None else 0.0,
-        torque_frd_nm=a.torque_frd_nm, rate_cmd_frd_rad_s=a.rate_cmd_frd_rad_s,
-        q_d_wxyz=np.asarray(q_d, dtype=float), e_att=a.e, e0=a.e0, s=a.s, K_hat=a.K_hat,
-        w_d_frd_rad_s=np.asarray(w_d, dtype=float),
-        limits=Limits(K_hat_clamped=a.K_hat_clamped, torque_clamped=a.torque_clamped))
 
 
 class Sensor:
@@ -271,8 +245,8 @@ def _flight(cfg: Config, controller, duration_s: float | None, progress, plant):
     the physics steps the caller makes ``plant`` take, and it returns the RunResult. ``plant``:
     a ``Plant``, or a column of a ``BatchPlant`` (``run_closed_loop_batch``)."""
     if controller is None:
-        from offboard.control.cascade import Cascade
-        controller = Cascade(cfg)
+        from offboard.controllers import make_controller
+        controller = make_controller(cfg.controller.law, cfg)
     duration = cfg.sim.duration_s if duration_s is None else duration_s
     reference = getattr(plant, "reference", False)
     traj = make_trajectory(cfg.trajectory)
@@ -304,7 +278,7 @@ def _flight(cfg: Config, controller, duration_s: float | None, progress, plant):
     isfinite = math.isfinite
     array = np.array
     measure = sensor.measure_arrays
-    update = getattr(controller, "update", None)
+    update = controller.update
     every = max(1, int(round(1.0 / dt_ctrl)))
     for k in range(steps + 1):
         # the truth of the plant (what Plant.truth() holds), without building a Truth
@@ -316,8 +290,8 @@ def _flight(cfg: Config, controller, duration_s: float | None, progress, plant):
         if att_mode:
             ref = hold_ref
             q_d, w_d, w_d_dot = attitude_reference(cfg, t)
-            out: ControlOutput = attitude_step(controller, state, q_d, w_d, w_d_dot,
-                                               hold_thrust_n(cfg, state, hold_down), dt_ctrl if k else 0.0)
+            out: ControlOutput = controller.update_attitude(state, q_d, w_d, w_d_dot,
+                                                            hold_thrust_n(cfg, state, hold_down), dt_ctrl if k else 0.0)
         else:
             ref = traj.sample(t)
             out = update(state, ref, dt_ctrl if k else 0.0)

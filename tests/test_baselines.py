@@ -186,9 +186,7 @@ def test_euler_torque_blows_up_at_90_deg_pitch_and_quaternion_does_not():
 
 
 def _attitude_only(c, state, qd):
-    from sim_bridge.closed_loop import attitude_step
-
-    return attitude_step(c, state, qd, np.zeros(3), np.zeros(3), 29.4, 0.004)
+    return c.update_attitude(state, qd, np.zeros(3), np.zeros(3), 29.4, 0.004)
 
 
 def test_attitude_reference_rates_are_the_derivatives_of_q_d():

@@ -21,7 +21,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 ROOTS = ("offboard", "sim_bridge")
 MAX_LINES = 650
-TOP_LEVEL_MODULES = {"__init__.py", "__main__.py", "config.py"}
+TOP_LEVEL_MODULES = {"__init__.py", "__main__.py", "config.py", "controllers.py"}
 
 # The layers, lowest first: a package may import its own modules and those of lower layers only.
 # offboard.config (the preset loader, YAML files in) sits between the pure laws and the edges.
@@ -29,6 +29,7 @@ LAYERS = (
     ("offboard.core",),  # geometry, params, types, trajectories, allocation, metrics: pure
     ("offboard.control",),  # the paper's cascade and the baselines: pure
     ("offboard.config",),
+    ("offboard.controllers",),  # the controllers by name (the registry; reads the paper preset)
     ("offboard.mavlink", "offboard.bus"),  # the two edges to the outside, independent of each other
     ("offboard.flight",),  # the loop, the mission, the outputs, real time, processes
     ("sim_bridge",),  # the bundled vehicle (its physics, its autopilot, its MAVLink face)

@@ -13,7 +13,6 @@ import json
 import os
 import re
 import signal
-import subprocess
 import sys
 import time
 
@@ -25,6 +24,7 @@ pytestmark = [pytest.mark.sitl, pytest.mark.network]
 
 
 def test_demo_on_bundled_physics_behind_real_firmware(ardupilot_sitl_binary, tmp_path):
+    from offboard.flight.procs import run_to_end
     from offboard.lab.sitl import pid_alive
 
     out = tmp_path / "demo"
@@ -32,16 +32,9 @@ def test_demo_on_bundled_physics_behind_real_firmware(ardupilot_sitl_binary, tmp
            "--sitl-binary", str(ardupilot_sitl_binary.path), "--config", "config/default.yaml", "--speedup", "2",
            "--duration", "20", "--set", "sim.settle_time_s=10", "--realtime", "off", "--out", str(out)]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        stdout, stderr = proc.communicate(timeout=300)
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)
-        try:
-            stdout, stderr = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            stdout, stderr = proc.communicate()
+    done, timed_out = run_to_end(cmd, 300.0, grace_s=30.0, cwd=REPO)
+    stderr = done.stderr
+    if timed_out:
         for pid in (int(x) for x in re.findall(r"(?:started: instance \d+,|physics.*?,) pid (\d+)", stderr)):
             if pid_alive(pid):
                 os.kill(pid, signal.SIGKILL)
@@ -49,10 +42,10 @@ def test_demo_on_bundled_physics_behind_real_firmware(ardupilot_sitl_binary, tmp
     assert "Traceback" not in stderr, stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     ph = summary["physics"]
-    print(f"\nbundled physics: exit {proc.returncode}, {summary['exit_reason']}, settled rmse "
+    print(f"\nbundled physics: exit {done.returncode}, {summary['exit_reason']}, settled rmse "
           f"{summary['pos_rmse_settled_m']} m; {json.dumps(ph)}")
     print(f"wall time {time.monotonic() - t0:.0f} s")
-    assert proc.returncode == 0, stderr[-3000:]
+    assert done.returncode == 0, stderr[-3000:]
     assert summary["accepted"] and summary["exit_reason"] == "landed" and "FAILSAFE" not in stderr
     # default.yaml's bound, without EKF3's in-flight yaw step (COMPASS_DEC of the home preset)
     assert summary["att_err_max_settled"] <= 0.01

@@ -167,3 +167,40 @@ def test_conformance_real_px4_vs_bundled_px4(sim_vehicle):
     print("  real PX4's texts:", real["_texts"][-12:])
     unexplained = {k: v for k, v in diffs.items() if k not in EXPLAINED_PX4}
     assert not unexplained, f"differences not in EXPLAINED_PX4 (real, bundled): {unexplained}"
+
+
+def test_compare_on_px4_flies_each_row_on_its_own_sitl(tmp_path):
+    """`compare --autopilot px4-sitl`: ours, PX4's cascade row and PX4's own position control,
+    each one demo from the ground on a fresh SITL, in one table with the firmware's figures."""
+    from offboard.lab.sitl import pid_alive
+
+    require_sitl_binary("px4")
+    out = tmp_path / "cmp"
+    p = subprocess.run([sys.executable, "-m", "offboard", "compare", "--autopilot", "px4-sitl", "--controllers",
+                        "abc_aftsmc,px4_cascade,autopilot", "--duration", "12", "--json", "--out", str(out)],
+                       capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout)
+    assert res["autopilot"] == "px4-sitl" and [r["controller"] for r in res["rows"]] == [
+        "abc_aftsmc", "px4_cascade", "autopilot"]
+    for r in res["rows"]:
+        summary = json.loads((out / r["controller"] / "summary.json").read_text())
+        assert r["accepted"] and r["exit_reason"] == "landed", r
+        assert r["pos_rmse_settled_m"] == summary["pos_rmse_settled_m"] < 0.35  # the preset's bound
+        assert not pid_alive(summary["sitl"]["pid"])
+    assert [r["output"] for r in res["rows"]] == ["rates", "rates", "position"]
+    assert json.loads((out / "px4_cascade" / "summary.json").read_text())["controller"] == "px4_cascade"
+    table = (out / "compare.md").read_text().splitlines()
+    assert len(table) == 5 and "PX4's own position control (`autopilot`)" in table[4]
+
+
+def test_compare_on_firmware_refuses_what_it_cannot_do(tmp_path):
+    for argv, message in ((["--controllers", "nope"], "--controllers: unknown nope"),
+                          (["--monte-carlo", "3"], "--monte-carlo: not with --autopilot"),
+                          (["--physics", "bundled"], "--physics bundled: only with --autopilot ardupilot-sitl")):
+        p = subprocess.run([sys.executable, "-m", "offboard", "compare", "--autopilot", "px4-sitl", *argv,
+                            "--out", str(tmp_path / "x")], capture_output=True, text=True, cwd=REPO, timeout=60)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and message in p.stderr, p.stderr
+    p = subprocess.run([sys.executable, "-m", "offboard", "compare", "--physics", "bundled"], capture_output=True,
+                       text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2 and "only with --autopilot" in p.stderr

@@ -60,6 +60,7 @@ import zenoh
 
 from offboard.bus import protocol as P
 from offboard.bus import ros2 as R
+from offboard.controllers import OURS
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 DROP = zenoh.CongestionControl.DROP
@@ -243,7 +244,7 @@ class FlightBus:
 
     - :meth:`wrap` the mission's trajectory (so commands can switch it);
     - :meth:`poll` before the mission step: applies trajectory commands and gain changes
-      (a new Cascade, returned) and returns an operator request for the Observation;
+      (a new controller, returned; abc_aftsmc's gains only) and returns an operator request for the Observation;
     - :meth:`acted` after the mission step: replies to hold/land/arm with what happened;
     - :meth:`cycle` after the cycle is logged: state/control/status, decimated by tick.
     """
@@ -303,8 +304,8 @@ class FlightBus:
         self.traj = P.SwitchableTrajectory(trajectory)
         return self.traj
 
-    def poll(self, k: int, mission, cascade, state) -> tuple[Any, Optional[str]]:
-        """(cascade, operator request) for this cycle; never blocks."""
+    def poll(self, k: int, mission, controller, state) -> tuple[Any, Optional[str]]:
+        """(controller, operator request) for this cycle; never blocks."""
         from offboard.core.mission_types import Phase
 
         while (sample := self._traj_sub.try_recv()) is not None:
@@ -312,7 +313,7 @@ class FlightBus:
             self._trajectory_command(k, sample, mission, state, Phase)
         while (query := self._gains_q.try_recv()) is not None:
             self.commands += 1
-            cascade = self._gains(k, query, cascade)
+            controller = self._gains(k, query, controller)
         operator = None
         for op, q in self._op_q.items():
             while (query := q.try_recv()) is not None:
@@ -340,7 +341,7 @@ class FlightBus:
                 operator = operator or self.p.on_ground_station_lost
                 self._gcs_action_sent = True
         self._phase_before = mission.phase
-        return cascade, operator
+        return controller, operator
 
     def acted(self, k: int, act) -> None:
         if not self._pending_ops:
@@ -411,39 +412,43 @@ class FlightBus:
         blend = self.traj.switch(t_now, cmd)
         self._ack(k, True, f"{cmd.description}: blending over {blend:.2f} s from t = {t_now:.2f} s")
 
-    def _gains(self, k, query, cascade):
+    def _gains(self, k, query, controller):
         key = str(query.key_expr)
         prefix = f"{self.ns}/gains"
         suffix = key[len(prefix):].strip("/") if key.startswith(prefix) else ""
         payload = query.payload
+        if controller.name != OURS:
+            self._reply_err(query, f"{key}: the gains over the bus are abc_aftsmc's; this flight flies "
+                                   f"{controller.name} (controller.law)")
+            return controller
         if "*" in suffix and suffix != "**":
             self._reply_err(query, f"{key}: ask for one gain ({prefix}/attitude/gamma1) or all ({prefix})")
-            return cascade
+            return controller
         if not suffix or suffix == "**":
             if payload is not None:
                 self._reply_err(query, f"{key}: set one gain at a time (e.g. {prefix}/attitude/gamma1)")
-                return cascade
-            value = {s: P.get_gain(cascade.cfg, s) for s in P.GAIN_SECTIONS}
+                return controller
+            value = {s: P.get_gain(controller.cfg, s) for s in P.GAIN_SECTIONS}
             self._reply(query, {"key": "", "value": value, "tick": k}, key=prefix)
-            return cascade
+            return controller
         try:
             dotted = P.gain_path(suffix)
             if payload is None:
-                self._reply(query, {"key": dotted, "value": P.get_gain(cascade.cfg, dotted), "tick": k}, key=key)
-                return cascade
+                self._reply(query, {"key": dotted, "value": P.get_gain(controller.cfg, dotted), "tick": k}, key=key)
+                return controller
             try:
                 value = json.loads(payload.to_string())
             except (ValueError, UnicodeDecodeError):
                 raise P.CommandError(f"{dotted}: the value is not JSON") from None
-            new_cfg = P.set_gain(cascade.cfg, dotted, value)
+            new_cfg = P.set_gain(controller.cfg, dotted, value)
         except P.CommandError as exc:
             self._reply_err(query, str(exc))
-            return cascade
-        cascade = P.rebuild_cascade(cascade, new_cfg)
+            return controller
+        controller = P.rebuild_cascade(controller, new_cfg)
         applied = P.get_gain(new_cfg, dotted)
         self.log(f"bus: gain {dotted} = {applied}")
         self._reply(query, {"key": dotted, "value": applied, "tick": k}, key=key)
-        return cascade
+        return controller
 
     def _reply(self, query, obj: dict, key: Optional[str] = None) -> None:
         k = key or str(query.key_expr)

@@ -56,6 +56,33 @@ def add_config_args(p: argparse.ArgumentParser, default: str | None = "config/de
                    help="override one key, e.g. --set attitude.gamma1=12 (repeatable)")
 
 
+def add_controller_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help="the controller flown (= controller.law): a built-in name (`offboard controllers` "
+                        "lists them) or module:Class / file.py:Class for your own (docs/controllers.md)")
+
+
+def choose_controller(cfg, law: str | None, origin: str, *, attitude_only: bool = False):
+    """``cfg`` with ``controller.law`` set to ``law`` (``--controller``; the gain rule does not
+    read it, so a typed replace after loading changes nothing else), and that controller
+    built once now, so that a name that is not one, a module that does not import or a class
+    that is not a controller is one line (exit 2) before anything starts. ``origin``: the
+    preset, named in the error when the law comes from it."""
+    from dataclasses import replace
+
+    from offboard.controllers import FLIGHT_MEMBERS, ControllerError, make_controller
+
+    if law is not None:
+        cfg = replace(cfg, controller=replace(cfg.controller, law=law))
+    members = FLIGHT_MEMBERS + (("update_attitude",) if attitude_only else ())
+    try:
+        make_controller(cfg.controller.law, cfg, where="--controller" if law is not None else
+                        f"{origin}: controller.law", members=members)
+    except ControllerError as exc:
+        raise UsageError(str(exc)) from None
+    return cfg
+
+
 def resolve_config(path: str) -> Path:
     """A config path as given, else one of the bundled presets: ``config/NAME`` of the
     repository, or of the installed package (``offboard.presets`` is the repository's

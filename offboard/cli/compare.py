@@ -6,13 +6,18 @@ import json
 import sys
 import time
 
-from offboard.cli.common import EXIT_OK, UsageError, out_dir, resolve_config, wrote
+from offboard.cli.common import EXIT_FAILED, EXIT_OK, UsageError, out_dir, resolve_config, wrote
 from offboard.config import ConfigError, load_config
 
 
 def cmd_compare(args) -> int:
     from offboard.lab import compare as cmp
 
+    if args.autopilot is not None:
+        return _compare_on_firmware(args)
+    if args.physics != "sitl" or args.output != "rates" or args.sitl_binary:
+        raise UsageError("--physics, --output, --sitl-binary: only with --autopilot ardupilot-sitl|px4-sitl")
+    args.controllers = args.controllers or ",".join(cmp.CONTROLLERS)
     sset = cmp.load_scenarios(resolve_config(args.scenarios))
     if args.untuned:  # every controller on the base preset, as it ships
         import dataclasses
@@ -97,3 +102,37 @@ def _compare_runs(args, cmp, sset, ctrls, only, names, bar, presets, out, vehicl
     if out is not None:
         wrote(out)
     return EXIT_OK
+
+
+def _compare_on_firmware(args) -> int:
+    """``--autopilot``: the rows on the real firmware, one SITL per flight (offboard.lab.compare_firmware)."""
+    from offboard.controllers import CONTROLLERS
+    from offboard.lab import compare_firmware as FW
+
+    rows = [c.strip() for c in (args.controllers or ",".join(FW.FIRMWARE_ROWS)).split(",") if c.strip()]
+    bad = [c for c in rows if c not in CONTROLLERS and c != FW.AUTOPILOT_ROW]
+    if bad or not rows:
+        raise UsageError(f"--controllers: unknown {', '.join(bad) or '(empty)'} (known: {', '.join(CONTROLLERS)}, "
+                         f"{FW.AUTOPILOT_ROW} for the firmware's own position control)")
+    not_here = [k for k, v in (("--monte-carlo", args.monte_carlo is not None), ("--only", args.only),
+                               ("--vehicles", args.vehicles), ("--preset", args.presets), ("--untuned", args.untuned),
+                               ("--jobs", args.jobs is not None)) if v]
+    if not_here:
+        raise UsageError(f"{', '.join(not_here)}: not with --autopilot (each row is one demo flight on the firmware)")
+    if args.physics != "sitl" and args.autopilot != "ardupilot-sitl":
+        raise UsageError("--physics bundled: only with --autopilot ardupilot-sitl")
+    if args.output not in ("rates", "attitude"):
+        raise UsageError(f"--output {args.output}: rates or attitude on the firmware (the autopilot row flies position)")
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration: must be > 0, got {args.duration}")
+    out = out_dir(args.out or f"out/compare-{args.autopilot}")
+    log = (lambda s: None) if args.no_progress else (lambda s: print(f"offboard: {s}", file=sys.stderr, flush=True))
+    result = FW.compare_on_firmware(args.autopilot, rows, out, output=args.output, physics=args.physics,
+                                    duration_s=args.duration, overrides=tuple(args.overrides),
+                                    sitl_binary=args.sitl_binary, log=log)
+    table = FW.firmware_table(result)
+    (out / "compare.md").write_text(table + "\n")
+    (out / "compare.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result) if args.json else table)
+    wrote(out)
+    return EXIT_OK if all(r["returncode"] == 0 for r in result["rows"]) else EXIT_FAILED

@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
-from offboard.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError, fmt, print_summary, resolve_config, wrote
+from offboard.cli.common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError, choose_controller, fmt,
+                                 print_summary, resolve_config, wrote)
 from offboard.flight.procs import DEMO_VEHICLE_SETS
 
 READY_TIMEOUT_S = 15.0
@@ -30,11 +31,15 @@ def usage_error(msg: str) -> Exception:
     return UsageError(msg)
 
 
-def load_flight(config: str, overrides: list[str]):
-    """``--config`` (a path or a bundled preset) with ``--set``: the validated FlightConfig."""
+def load_flight(config: str, overrides: list[str], law: Optional[str] = None):
+    """``--config`` (a path or a bundled preset) with ``--set`` and ``--controller`` (``law``):
+    the validated FlightConfig, its controller checked (``choose_controller``)."""
+    from dataclasses import replace
+
     from offboard.flight.params import load_flight_config
 
-    return load_flight_config(resolve_config(config), overrides)
+    fcfg = load_flight_config(resolve_config(config), overrides)
+    return replace(fcfg, base=choose_controller(fcfg.base, law, config))
 
 
 class Interrupt:
@@ -127,6 +132,7 @@ def _summarize(res, fcfg, intr: Interrupt, down: Optional[dict], extra: Optional
     fig["phases"] = res.phases
     fig["flavour"] = res.flavour
     fig["output"] = fcfg.base.controller.output
+    fig["controller"] = fcfg.base.controller.law
     fig["exit_reason"] = res.reason
     fig["backend"] = backend
     fig["interrupted"] = intr.reason is not None

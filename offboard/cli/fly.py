@@ -15,7 +15,7 @@ import math
 import sys
 from pathlib import Path
 
-from offboard.cli.common import EXIT_FAILED, UsageError, add_config_args, out_dir, resolve_config
+from offboard.cli.common import EXIT_FAILED, UsageError, add_config_args, add_controller_arg, out_dir, resolve_config
 from offboard.cli.flight_run import (add_realtime_arg, check_bus, load_flight, realtime_priorities, run_flight,
                                      start_vehicle, stderr_log, stop_vehicle, usage_error, vehicle_command,
                                      zenoh_overrides)
@@ -43,7 +43,8 @@ def cmd_fly(args) -> int:
 
     out_dir(args.out)
     rt_sets = [] if args.realtime is None else [f"controller.realtime_priority={args.realtime}"]
-    fcfg = load_flight(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets)
+    fcfg = load_flight(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets,
+                       args.controller)
     check_bus(fcfg, args.backend)
     return run_flight(fcfg, args.url, args.duration, args.out, args.json, f"({Path(args.config).name})",
                        backend=args.backend)
@@ -91,7 +92,7 @@ def cmd_demo(args) -> int:
     overrides += args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args)
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
         overrides.append("mission.set_guid_options=true")
-    fcfg = load_flight(args.config, overrides)
+    fcfg = load_flight(args.config, overrides, args.controller)
     vehicle_sets = demo_vehicle_sets(args.overrides, stderr_log(args.json))
     if not any(o.split("=", 1)[0].strip() == "controller.rate_hz" for o in args.overrides):
         preset_hz = load_flight(args.config, []).base.controller.rate_hz
@@ -102,7 +103,7 @@ def cmd_demo(args) -> int:
     check_bus(fcfg, args.backend)
     ctrl_prio, veh_prio = realtime_priorities(args.realtime, stderr_log(args.json))
     if ctrl_prio:
-        fcfg = load_flight(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
+        fcfg = load_flight(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"], args.controller)
     port = free_udp_port()
     cmd = vehicle_command(port, args.autopilot, str(resolve_config(args.config)), out,
                           extra=vehicle_sets + (("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus
@@ -145,6 +146,7 @@ def add_subcommands(sub) -> None:
     f = sub.add_parser("fly", help="fly a MAVLink vehicle (PX4/ArduPilot SITL, real, or bundled)")
     f.add_argument("--url", required=True, help="link, e.g. udpin://0.0.0.0:14540 (pymavlink spellings too)")
     add_config_args(f)
+    add_controller_arg(f)
     f.add_argument("--json", action="store_true", help="one JSON object on stdout")
     f.add_argument("--out", default=None, help="folder for flight.csv, summary.json and plots")
     f.add_argument("--duration", type=float, default=None, help="trajectory seconds (default: sim.duration_s)")
@@ -159,6 +161,7 @@ def add_subcommands(sub) -> None:
     d = sub.add_parser("demo", help="start the bundled vehicle (or ArduPilot's SITL) and fly the paper's "
                                     "trajectory over UDP")
     add_config_args(d, default=None)
+    add_controller_arg(d)
     d._option_string_actions["--config"].help = ("preset YAML (default: config/default.yaml; config/ardupilot.yaml "
                                                  "with --autopilot ardupilot; config/ardupilot-sitl.yaml with "
                                                  "--autopilot ardupilot-sitl; config/px4-sih.yaml with "

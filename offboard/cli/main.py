@@ -11,7 +11,7 @@ import os
 import signal
 import sys
 
-from offboard.cli.common import EXIT_USAGE, Parser, UsageError, add_config_args
+from offboard.cli.common import EXIT_USAGE, Parser, UsageError, add_config_args, add_controller_arg
 from offboard.cli.compare import cmd_compare
 from offboard.cli.gains import cmd_gains
 from offboard.cli.plot import cmd_plot
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="in-process closed loop, no network")
     add_config_args(s)
+    add_controller_arg(s)
     s.add_argument("--duration", type=float, default=None, help="seconds (default: sim.duration_s)")
     s.add_argument("--json", action="store_true", help="one JSON object on stdout")
     s.add_argument("--out", default=None, help="folder for simulate.csv, summary.json and PNG plots")
@@ -49,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     gn.add_argument("--json", action="store_true", help="one JSON object on stdout")
     gn.set_defaults(func=cmd_gains)
 
+    cl = sub.add_parser("controllers", help="the controllers --controller (controller.law) and compare name")
+    cl.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    cl.set_defaults(func=cmd_controllers)
+
     pl = sub.add_parser("plot", help="figures from a CSV flight log")
     pl.add_argument("log", metavar="LOG.csv",
                     help="a flight log: flight.csv of fly/demo or simulate.csv of simulate --out")
@@ -58,8 +63,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--scenarios", default="config/scenarios.yaml", help="scenario file (default: %(default)s)")
     from offboard.lab.compare import CONTROLLERS
 
-    c.add_argument("--controllers", default=",".join(CONTROLLERS),
-                   help="comma-separated (default: %(default)s)")
+    c.add_argument("--controllers", default=None,
+                   help=f"comma-separated (default: {','.join(CONTROLLERS)}; with --autopilot "
+                        f"abc_aftsmc,px4_cascade,geometric_integral,autopilot, the last the firmware's own "
+                        f"position control)")
+    c.add_argument("--autopilot", choices=("ardupilot-sitl", "px4-sitl"), default=None,
+                   help="fly the rows on the real firmware instead of the simulator: each one `offboard demo "
+                        "--autopilot ...` on a fresh SITL, from the ground to a landing (docs/comparison.md)")
+    c.add_argument("--physics", choices=("sitl", "bundled"), default="sitl",
+                   help="with --autopilot ardupilot-sitl: the firmware's own quad, or our model behind it "
+                        "(the truth's figure beside the estimate's)")
+    c.add_argument("--output", choices=("rates", "attitude"), default="rates",
+                   help="with --autopilot: what the controllers send (default: %(default)s)")
+    c.add_argument("--sitl-binary", default=None, metavar="PATH", help="with --autopilot: the SITL binary")
     c.add_argument("--only", default=None, metavar="NAMES", help="comma-separated scenario names (default: all)")
     c.add_argument("--vehicles", default=None, metavar="NAMES",
                    help="every scenario on each of these vehicles of config/vehicles (comma-separated, or all); "
@@ -99,6 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_fleet_subcommands(sub)
     return p
+
+
+def cmd_controllers(args) -> int:
+    import json
+
+    from offboard.controllers import BUILTIN
+
+    if args.json:
+        print(json.dumps({"controllers": [{"name": n, "module": m, "class": c, "about": a}
+                                          for n, (m, c, a) in BUILTIN.items()]}))
+    else:
+        width = max(map(len, BUILTIN))
+        for name, (_, _, about) in BUILTIN.items():
+            print(f"{name:<{width}}  {about}")
+        print("your own: --controller module:Class or file.py:Class (docs/controllers.md)")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,7 +7,8 @@ import sys
 import time
 from pathlib import Path
 
-from offboard.cli.common import EXIT_FAILED, EXIT_OK, UsageError, load_preset, out_dir, print_summary, wrote
+from offboard.cli.common import (EXIT_FAILED, EXIT_OK, UsageError, choose_controller, load_preset, out_dir,
+                                 print_summary, wrote)
 from offboard.cli.gains import gains_report
 
 
@@ -15,6 +16,7 @@ def cmd_simulate(args) -> int:
     from sim_bridge.closed_loop import run_closed_loop, settle_times  # the CLI is where the two packages meet
 
     cfg = load_preset(args.config, args.overrides)
+    cfg = choose_controller(cfg, args.controller, args.config, attitude_only=cfg.sim.attitude_reference.enabled)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration: must be > 0, got {args.duration}")
     out = out_dir(args.out)
@@ -27,6 +29,7 @@ def cmd_simulate(args) -> int:
     fig["wall_s"] = wall
     fig["real_time_factor"] = fig["sim_s"] / wall if wall > 0 else None
     fig["config"] = str(args.config)
+    fig["controller"] = cfg.controller.law
     fig["gains"] = gains_report(cfg)
     fig["settle_time_s"], fig["att_settle_time_s"] = settle_times(cfg, duration)
     reasons = check_reasons(fig, cfg.acceptance)

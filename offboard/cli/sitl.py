@@ -49,12 +49,12 @@ def _flight_setup(config: str, overrides: list, args):
     one), the log, the priority for the firmware's process and the output folder."""
     from offboard.cli.flight_run import check_bus, load_flight, realtime_priorities, stderr_log
 
-    fcfg = load_flight(config, overrides)
+    fcfg = load_flight(config, overrides, args.controller)
     check_bus(fcfg, args.backend)
     log = stderr_log(args.json)
     ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
     if ctrl_prio:
-        fcfg = load_flight(config, overrides + [f"controller.realtime_priority={ctrl_prio}"])
+        fcfg = load_flight(config, overrides + [f"controller.realtime_priority={ctrl_prio}"], args.controller)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     return fcfg, log, veh_prio, out

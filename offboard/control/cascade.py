@@ -221,16 +221,18 @@ class Cascade:
             r_new.qd_prev = r_old.qd_prev
         self.last = old.last
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float, hold: bool = False) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, *, hold: bool = False) -> ControlOutput:
         """One step. ``hold``: the vehicle still sits on the ground (take-off before lift-off):
         the outputs are computed, but every adaptive estimate (n_hat, d_hat, K_hat) keeps its
-        value and the desired-rate filter restarts, so nothing winds up against the ground."""
+        value and the desired-rate filter, the reference limiter and the disturbance observer
+        restart, so nothing winds up against the ground."""
         if hold:
             kept = (list(self.position.n_hat), list(self.position.d_hat), list(self.attitude.K_hat))
             out = self._update(state, ref, dt_s)
             self.position.n_hat, self.position.d_hat, self.attitude.K_hat = kept
             self.rate_filter.reset()
             self.ref_limiter.reset()
+            self.observer.reset()  # D21's estimate would take the ground's push for a disturbance
             self._rotors_sat = self._pos_sat = False
             return out
         return self._update(state, ref, dt_s)
@@ -315,6 +317,22 @@ class Cascade:
                             Limits(tilt_c, thrust_c, n_hat_c, K_c, bias_c, torque_c, rotors_sat))
         self.last = out
         return out
+
+    def update_attitude(self, state: VehicleState, q_d, w_d, w_d_dot, thrust_n: float, dt_s: float) -> ControlOutput:
+        """The AFTSMC alone, tracking ``q_d`` with the desired rate ``w_d`` and its derivative
+        ``w_d_dot`` (body frame of q_d) at the thrust ``thrust_n``: the flips and the
+        attitude-only scenarios (the position loop and its reference are not run)."""
+        if not state.is_finite():
+            z = np.zeros(3)
+            return ControlOutput(False, 0.0, 0.0, z, z, np.asarray(q_d, dtype=float))
+        a = self.attitude.update(state.q_wxyz, state.rate_frd_rad_s, q_d, w_d, w_d_dot, dt_s)
+        return ControlOutput(
+            valid=math.isfinite(float(a.torque_frd_nm.sum() + a.rate_cmd_frd_rad_s.sum())),
+            thrust_n=thrust_n, thrust_norm=self.curve.to_norm(thrust_n),
+            torque_frd_nm=a.torque_frd_nm, rate_cmd_frd_rad_s=a.rate_cmd_frd_rad_s,
+            q_d_wxyz=np.asarray(q_d, dtype=float), e_att=a.e, e0=a.e0, s=a.s, K_hat=a.K_hat,
+            w_d_frd_rad_s=np.asarray(w_d, dtype=float),
+            limits=Limits(K_hat_clamped=a.K_hat_clamped, torque_clamped=a.torque_clamped))
 
     def _invalid(self) -> ControlOutput:
         if self.last is not None:

@@ -222,7 +222,11 @@ class EulerFTSMC:
             return math.copysign(p, e), gn.r * p / a
         return self._l1 * e + self._l2 * e * a, self._l1 + 2.0 * self._l2 * a
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, *, hold: bool = False) -> ControlOutput:
+        """One step. ``hold`` (on the ground before lift-off): the adaptive estimates and
+        filters restart, so nothing winds up against the ground."""
+        if hold:
+            self.reset()
         if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(
                 float(ref.pos_ned_m.sum() + ref.vel_ned_m_s.sum() + ref.acc_ned_m_s2.sum()))):
             return self._invalid()

@@ -180,7 +180,11 @@ class GeometricSE3:
         self.last: ControlOutput | None = None
         self._clamped = False
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, *, hold: bool = False) -> ControlOutput:
+        """One step. ``hold`` (on the ground before lift-off): the integrals and filters
+        restart, so nothing winds up against the ground."""
+        if hold:
+            self.reset()
         if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(
                 float(ref.pos_ned_m.sum() + ref.vel_ned_m_s.sum() + ref.acc_ned_m_s2.sum()))):
             return self._invalid()

@@ -389,7 +389,7 @@ class IndiFlatness:
 
     # --- steps ---
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float, hold: bool = False) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, *, hold: bool = False) -> ControlOutput:
         """One step. ``hold``: the vehicle still sits on the ground: the estimators restart at
         this sample and the integral keeps its value, so nothing winds up against the ground."""
         if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(

@@ -100,7 +100,11 @@ class PX4Cascade:
         self._w_prev = w.copy()
         return self._ang_acc
 
-    def update(self, state: VehicleState, ref: Reference, dt_s: float) -> ControlOutput:
+    def update(self, state: VehicleState, ref: Reference, dt_s: float, *, hold: bool = False) -> ControlOutput:
+        """One step. ``hold`` (on the ground before lift-off): every integrator and filter
+        restarts, so the loops start at lift-off as if switched on there."""
+        if hold:
+            self.reset()
         if not (state.is_finite() and math.isfinite(dt_s) and dt_s >= 0.0 and math.isfinite(
                 float(ref.pos_ned_m.sum() + ref.vel_ned_m_s.sum() + ref.acc_ned_m_s2.sum()))):
             return self._invalid()

@@ -148,6 +148,9 @@ class AttitudeGains:
 
 @dataclass(frozen=True)
 class ControllerConfig:
+    # the controller flown: a built-in name (`offboard controllers` lists them; abc_aftsmc is the
+    # paper's cascade) or module:Class / file.py:Class for your own (docs/controllers.md)
+    law: str = "abc_aftsmc"
     rate_hz: float = _f(100.0, gt=0.0, le=2000.0)
     # "position": not our controller but the autopilot's own position control, as a baseline
     # (SET_POSITION_TARGET_LOCAL_NED of the same reference; the cascade runs beside it only so

@@ -2,7 +2,7 @@
 module that imports mavsdk.
 
 Same pure pieces as the pymavlink runner (:mod:`offboard.flight.run`): the mission state
-machine, the cascade, the safety guard, stale watch, vehicle clock, LoopStats, the CSV row
+machine, the controller, the safety guard, stale watch, vehicle clock, LoopStats, the CSV row
 (:func:`offboard.flight.run.record_cycle`) and the figures. What differs is the edge:
 
 - telemetry: MAVSDK subscriptions (position/velocity NED, attitude quaternion, angular
@@ -35,7 +35,7 @@ import numpy as np
 
 from offboard.mavlink import link as L
 from offboard.mavlink import modes
-from offboard.control.cascade import Cascade
+from offboard.controllers import ControllerError, flight_controller
 from offboard.flight.run import (TRACK_PHASES, CycleCommand, FlightResult, FlightSetupError, result_figures, Record,
                                  flight_time_axis, record_cycle)
 from offboard.flight.params import FlightConfig
@@ -114,7 +114,8 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
     lu = L.parse_url(url)
     try:
         require_realtime(fcfg.base.controller.realtime_priority)  # before connecting: fail early
-    except RealtimeError as exc:
+        controller = flight_controller(fcfg.base)
+    except (RealtimeError, ControllerError) as exc:
         raise FlightSetupError(str(exc)) from None
     from mavsdk.logging import LogLevel, log_subscribe, log_unsubscribe
 
@@ -125,12 +126,12 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
 
     log_subscribe(mavsdk_log)
     try:
-        return asyncio.run(_fly(fcfg, lu, duration_s, clock, interrupt, log))
+        return asyncio.run(_fly(fcfg, lu, duration_s, clock, interrupt, log, controller))
     finally:
         log_unsubscribe()
 
 
-async def _fly(fcfg, lu, duration_s, clock, interrupt, log) -> FlightResult:
+async def _fly(fcfg, lu, duration_s, clock, interrupt, log, controller) -> FlightResult:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
@@ -202,7 +203,8 @@ async def _fly(fcfg, lu, duration_s, clock, interrupt, log) -> FlightResult:
             with realtime(prio) as policy:
                 if prio:
                     log(f"loop thread {policy}")
-                return await _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start)
+                return await _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start,
+                                  controller)
         except RealtimeError as exc:
             raise FlightSetupError(str(exc)) from None
         finally:
@@ -267,13 +269,13 @@ async def _send(off, output: str, cmd: Command) -> None:
         await off.set_attitude(Attitude(roll, pitch, yaw, thrust))
 
 
-async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start) -> FlightResult:
+async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, log, t_start,
+               controller) -> FlightResult:
     sp, mp = fcfg.safety, fcfg.mission
     output = cfg.controller.output
     traj = make_trajectory(cfg.trajectory)
     duration = duration_s or mp.duration_s or cfg.sim.duration_s
     mission = Mission(mp, FLAVOUR, traj, duration, sp.failsafe_mode)
-    cascade = Cascade(cfg)
     authority = torque_authority_nm(cfg.vehicle)
     guard = SafetyGuard(sp)
     vclock = VehicleClock(cfg.controller.dt_max_s)
@@ -285,7 +287,7 @@ async def _run(tm, stats, off, action, cfg, fcfg, duration_s, clock, interrupt, 
     period = 1.0 / cfg.controller.rate_hz
     t0 = clock()
     k, missed = 0, 0
-    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust)
+    step = CycleCommand(controller, guard, vclock, authority, mp.ground_idle_thrust)
     prev_phase = None
     result_code, reason = 1, "loop ended"
     try:

@@ -141,6 +141,24 @@ def stop(proc: subprocess.Popen, first: int = signal.SIGTERM, timeout_s: float =
 DEMO_VEHICLE_SETS = ("sim.initial.rpy_deg=[0,0,0]", "sim.initial.pos_ned_m=[0,0,0]")
 
 
+def run_to_end(cmd: list[str], timeout_s: float, grace_s: float = 60.0, **kw) -> tuple[subprocess.CompletedProcess, bool]:
+    """Run a command of ours (stdout and stderr as text) to its end: past ``timeout_s`` it
+    gets SIGINT (a flight then lands and stops what it started, as on a Ctrl-C), then SIGKILL
+    after ``grace_s``. (the completed process, whether it timed out)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout_s)
+        return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr), False
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            stdout, stderr = proc.communicate(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+        return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr), True
+
+
 def free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:

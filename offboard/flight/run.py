@@ -2,7 +2,7 @@
 
 One thread. Every tick of the :class:`~offboard.flight.loop.Scheduler` (cfg.controller.rate_hz):
 read what arrived (while waiting for the tick, so receive times are arrival times), build
-an :class:`~offboard.flight.mission.Observation`, step the mission, run the cascade on a new state
+an :class:`~offboard.flight.mission.Observation`, step the mission, run the controller on a new state
 (dt from the vehicle's timestamps), guard the command, send it, log the cycle.
 On a cycle without a new state the last command is sent again (the stream never gaps).
 """
@@ -19,7 +19,8 @@ import numpy as np
 
 from offboard.mavlink import link as L
 from offboard.control.attitude import manifold_bandwidth_rad_s
-from offboard.control.cascade import Cascade
+from offboard.control.base import Controller
+from offboard.controllers import OURS, ControllerError, flight_controller
 from offboard.flight.params import FlightConfig
 from offboard.flight.loop import (Command, LoopStats, QuietGC, SafetyError, SafetyGuard, SaturationWatch, Scheduler,
                                   StaleWatch, StreamSupervisor, VehicleClock)
@@ -46,12 +47,12 @@ TRACK_PHASES = (Phase.TAKEOFF, Phase.FLY)
 @dataclass
 class CycleCommand:
     """What one cycle sends, the same for the pymavlink and the MAVSDK runners: while the
-    mission tracks, the cascade runs on each new vehicle state and the last command is
+    mission tracks, the controller runs on each new vehicle state and the last command is
     repeated between states; on the ground the idle command; every command passes the
     safety guard, and a refusal goes to the mission at once (its FAILSAFE act is returned).
-    ``cascade`` may be replaced between cycles (a gain change over the bus)."""
+    ``controller`` may be replaced between cycles (a gain change over the bus)."""
 
-    cascade: Cascade
+    controller: Controller
     guard: SafetyGuard
     vclock: VehicleClock
     authority: tuple
@@ -70,7 +71,7 @@ class CycleCommand:
             if new_state:
                 dt = self.vclock.step(state.t_s)
                 self.last_state_t = state.t_s
-                out = self.cascade.update(state, act.reference, dt, hold=act.ground_hold)
+                out = self.controller.update(state, act.reference, dt, hold=act.ground_hold)
                 self.last_out = out
                 if not out.valid:
                     raw = _nan_command()
@@ -98,7 +99,7 @@ class CycleCommand:
         return act, cmd, out, dt, new_state
 
     def logged_output(self, out, act):
-        """The cascade output a CSV row shows: this cycle's, else the last one while tracking."""
+        """The controller output a CSV row shows: this cycle's, else the last one while tracking."""
         return out if out is not None else (self.last_out if act.setpoint == Setpoint.TRACK else None)
 
 
@@ -144,12 +145,14 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
     prio = cfg.controller.realtime_priority
     try:
         require_realtime(prio)  # asked for real time: fail now, before discovery, if it cannot be had
-    except RealtimeError as exc:
+        controller = flight_controller(cfg)  # controller.law: built before anything is connected
+    except (RealtimeError, ControllerError) as exc:
         raise FlightSetupError(str(exc)) from None
     if lu.kind in ("udpin", "tcpin") and lu.host == "0.0.0.0":
         log(f"warning: listening on every interface ({lu}); anyone who can reach port {lu.port} can feed us "
             f"telemetry: use 127.0.0.1 on one machine, MAVLink signing and a firewall otherwise")
-    if output == "rates" and (bw := manifold_bandwidth_rad_s(cfg.attitude)) > RATE_LOOP_BANDWIDTH_RAD_S:
+    if output == "rates" and controller.name == OURS and (
+            bw := manifold_bandwidth_rad_s(cfg.attitude)) > RATE_LOOP_BANDWIDTH_RAD_S:
         log(f"warning: the rates output's attitude loop gain is {bw:.0f} rad/s (attitude.gamma1, gamma2, eps), "
             f"above a PX4-tuned rate loop's {RATE_LOOP_BANDWIDTH_RAD_S:g} rad/s: the vehicle may oscillate")
     signing_key = _signing_key(lp, signing_key, log)
@@ -219,7 +222,7 @@ def fly(fcfg: FlightConfig, url: str, *, duration_s: Optional[float] = None,
                     if prio:
                         log(f"loop thread {policy}")
                     return _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-                                clock, interrupt, log, t_start, bus=bus, streams=streams[0],
+                                clock, interrupt, log, t_start, controller, bus=bus, streams=streams[0],
                                 progress_s=progress_s)
             except RealtimeError as exc:
                 raise FlightSetupError(str(exc)) from None
@@ -262,7 +265,8 @@ def _link_fault(link, agg, reboots0: int) -> Optional[str]:
 
 
 def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrust, duration_s,
-         clock, interrupt, log, t_start, bus=None, streams: Optional[StreamSupervisor] = None,
+         clock, interrupt, log, t_start, controller: Controller, bus=None,
+         streams: Optional[StreamSupervisor] = None,
          progress_s: Optional[float] = None) -> FlightResult:
     sp, mp = fcfg.safety, fcfg.mission
     traj = make_trajectory(cfg.trajectory)
@@ -271,7 +275,6 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
     duration = duration_s or mp.duration_s or cfg.sim.duration_s
     mission = Mission(mp, flavour, traj, duration, sp.failsafe_mode,
                       autopilot_takeoff=cfg.controller.output == "position" and flavour == "ardupilot")
-    cascade = Cascade(cfg)
     authority = torque_authority_nm(cfg.vehicle)
     guard = SafetyGuard(sp)
     vclock = VehicleClock(cfg.controller.dt_max_s)
@@ -296,7 +299,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
         if pace is not None and agg.attitude is not None:
             pace.observe(agg.attitude.t_s, agg.attitude.rx_s)
 
-    step = CycleCommand(cascade, guard, vclock, authority, mp.ground_idle_thrust,
+    step = CycleCommand(controller, guard, vclock, authority, mp.ground_idle_thrust,
                         carry_reference=cfg.controller.output == "position")
     last_hb = -math.inf
     last_progress = -math.inf
@@ -344,8 +347,8 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
                 interrupt=interrupt(), error=error,
                 texts=tuple((t.rx_s, t.text) for t in agg.statustexts),
                 missing=_missing(agg) if state is None else "")
-            if bus is not None:  # commands, gain changes (a new cascade), operator requests; non-blocking
-                step.cascade, operator = bus.poll(k, mission, step.cascade, state)
+            if bus is not None:  # commands, gain changes (a new controller), operator requests; non-blocking
+                step.controller, operator = bus.poll(k, mission, step.controller, state)
                 obs = replace(obs, operator=operator)
             act = mission.step(obs)
             if bus is not None:
@@ -416,7 +419,7 @@ def _run(link, agg, stats, feed, cfg, fcfg, flavour, target, encoder, guid_thrus
 
 def progress_line(elapsed_s: float, act, state, out) -> str:
     """A line while a phase goes on: elapsed wall time, phase, position error now (from the
-    reference, else from the cascade's last output)."""
+    reference, else from the controller's last output)."""
     err = None
     if state is not None and act.reference is not None:
         err = float(np.linalg.norm(state.pos_ned_m - act.reference.pos_ned_m))
@@ -518,7 +521,7 @@ def accepted(figures: dict, cfg, reason: str) -> bool:
     """The acceptance bounds, for a flight that ended as planned (``reason`` "landed" or
     "holding"; a failsafe, a timeout or an interrupt is never accepted, however well it
     tracked before). The ``position`` output (the autopilot's own position control) is
-    judged on position alone (the cascade's attitude error is not what it flies)."""
+    judged on position alone (the controller's attitude error is not what it flies)."""
     if reason not in SAFE_END_REASONS:
         return False
     acc = cfg.acceptance

@@ -46,8 +46,8 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from offboard.config import ConfigError, _read_yaml, load_config
-from offboard.lab.controllers import (CONTROLLERS, OURS, OURS_PUBLISHED, ActuatorLimit,  # noqa: F401 (the API)
-                                      limited_controller, make_controller, paper_laws)
+from offboard.controllers import CONTROLLERS, OURS, OURS_PUBLISHED, make_controller, paper_laws  # noqa: F401 (API)
+from offboard.lab.controllers import ActuatorLimit, limited_controller  # noqa: F401 (the API)
 
 
 # --- scenario file ---------------------------------------------------------------------------

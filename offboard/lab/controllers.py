@@ -1,38 +1,12 @@
-"""The controllers ``offboard compare`` and ``offboard tune`` fly, each built by name from one
-config (docs/comparison.md): the paper's cascade (as tuned, and as published), the Euler-angle
-FTSMC, the PX4 cascade, the geometric SE(3) controller with and without its integral, INDI with
-flatness feed-forward; and the actuator limits every one of them meets alike.
+"""The actuator limits every controller ``offboard compare`` and ``offboard tune`` fly meets
+alike (the controllers themselves are built by name in ``offboard.controllers``).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from offboard.config import load_config
-
-
-CONTROLLERS = ("abc_aftsmc", "abc_aftsmc_paper", "euler_ftsmc", "px4_cascade", "geometric", "geometric_integral",
-               "indi")
-OURS = "abc_aftsmc"
-OURS_PUBLISHED = "abc_aftsmc_paper"  # ours too: never the "best baseline"
-# "ours as published": the cascade with the position and attitude sections of this preset
-PAPER_PRESET = Path(__file__).resolve().parents[2] / "config" / "paper.yaml"
-
-
-def paper_laws(cfg):
-    """``cfg`` with its ``position`` and ``attitude`` sections (the laws and their gains)
-    replaced by those of the paper preset (``config/paper.yaml``): the paper's Step 4
-    position law, no bias, no thrust projection, its switch of Delta, Table 3's gains, no
-    anti-windup; the vehicle, the rates and the plant stay the scenario's."""
-    from dataclasses import replace
-
-    path = PAPER_PRESET
-    if not path.exists():  # installed package: the presets ship as offboard/presets
-        path = Path(__file__).resolve().parents[1] / "presets" / "paper.yaml"
-    paper = load_config(path)
-    return replace(cfg, position=paper.position, attitude=paper.attitude)
+from offboard.controllers import make_controller
 
 
 class ActuatorLimit:
@@ -68,40 +42,10 @@ class ActuatorLimit:
         return self._limit(self.inner.update(state, ref, dt_s))
 
     def update_attitude(self, state, q_d, w_d, w_d_dot, thrust_n, dt_s):
-        from sim_bridge.closed_loop import attitude_step
-
-        return self._limit(attitude_step(self.inner, state, q_d, w_d, w_d_dot, thrust_n, dt_s))
+        return self._limit(self.inner.update_attitude(state, q_d, w_d, w_d_dot, thrust_n, dt_s))
 
     def reset(self):
         self.inner.reset()
-
-
-def make_controller(name: str, cfg):
-    """A controller of ``CONTROLLERS`` built from ``cfg`` (its gains: see docs/comparison.md)."""
-    if name == "abc_aftsmc":
-        from offboard.control.cascade import Cascade
-        return Cascade(cfg)
-    if name == "abc_aftsmc_paper":
-        from offboard.control.cascade import Cascade
-        c = Cascade(paper_laws(cfg))
-        c.name = "abc_aftsmc_paper"
-        return c
-    if name == "euler_ftsmc":
-        from offboard.control.euler_ftsmc import EulerFTSMC
-        return EulerFTSMC(cfg)
-    if name == "px4_cascade":
-        from offboard.control.px4_cascade import PX4Cascade
-        return PX4Cascade(cfg)
-    if name == "geometric":
-        from offboard.control.geometric import GeometricSE3
-        return GeometricSE3(cfg)
-    if name == "geometric_integral":
-        from offboard.control.geometric import GeometricIntegral
-        return GeometricIntegral(cfg)
-    if name == "indi":
-        from offboard.control.indi import IndiFlatness
-        return IndiFlatness(cfg)
-    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
 def limited_controller(name: str, cfg):
