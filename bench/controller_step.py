@@ -20,9 +20,9 @@ import numpy as np
 
 from offboard.config import load_config
 from offboard.control.cascade import Cascade
-from offboard.control.euler_ftsmc import EulerFTSMC
-from offboard.control.geometric import GeometricSE3
-from offboard.control.px4_cascade import PX4Cascade
+from offboard.control.baselines.euler_ftsmc import EulerFTSMC
+from offboard.control.baselines.geometric import GeometricSE3
+from offboard.control.baselines.px4_cascade import PX4Cascade
 from offboard.core.trajectory import make_trajectory
 from offboard.core.types import VehicleState
 

@@ -37,7 +37,7 @@ from ArduPilot master, ``ArduPilot/ardupilot``; the real SITL in ``../shared/sit
   ``input_quaternion(q, w_body)``: the target is q, the feed-forward ``w_t = R(q) w_body``, and
   the stored q is advanced by ``w_t dt`` each tick (the source passes it by reference).
   ``attitude_controller_run_quat``: rate setpoint = attitude correction (here
-  ``offboard.control.px4.AttitudeP`` of target vs measured) + the feed-forward rotated from
+  ``offboard.control.px4_loops.AttitudeP`` of target vs measured) + the feed-forward rotated from
   the target frame into the body frame, scaled down between 30 and 60 deg of thrust-vector
   error and dropped (yaw rate = gyro) beyond. Input shaping (``ATC_INPUT_TC``,
   ``ATC_ACCEL_*_MAX``) is not emulated: the target follows the input directly.

@@ -43,7 +43,7 @@ import numpy as np
 
 from offboard.mavlink import modes
 from offboard.core.allocation import Mixer, ThrustCurve, allocation_matrix
-from offboard.control.px4 import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
+from offboard.control.px4_loops import AttitudeP, PositionVelocityPID, RatePID, torque_max_nm
 from offboard.core.geometry import yaw_of_q
 from offboard.core.params import VehicleParams
 from sim_bridge import px4
@@ -64,7 +64,7 @@ Flavour = Literal["px4", "ardupilot"]
 # =========================================================================================
 
 class Autopilot:
-    """State machine plus the PX4-style controllers it flies with (offboard.control.px4).
+    """State machine plus the PX4-style controllers it flies with (offboard.control.px4_loops).
 
     This class is the PX4 flavour; :class:`sim_bridge.ardupilot.ArduCopter` overrides the
     hooks (the methods whose docstring says "hook") for ArduCopter."""

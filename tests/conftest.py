@@ -304,12 +304,11 @@ PX4_READY_TIMEOUT_S = 40.0  # a fresh PX4 SIH can arm about 6 s after start
 @pytest.fixture
 def px4_sitl(px4_sitl_binary, tmp_path):
     """PX4 SITL (offboard.lab.sitl.Px4Sitl, SIH) started in a fresh folder with a free instance,
-    given the rig's estimator tuning (offboard.cli.sitl.PX4_RIG_PARAMS) and waited for until it
+    given the rig's estimator tuning (offboard.lab.sitl_ready.PX4_RIG_PARAMS) and waited for until it
     can arm (offboard.lab.sitl_ready.wait_px4_ready), always stopped; its folder (px4.log, log/
     with the ulog) is kept under the test's tmp_path/sitl."""
-    from offboard.cli.sitl import PX4_RIG_PARAMS
     from offboard.lab.sitl import Px4Sitl, Px4SitlConfig
-    from offboard.lab.sitl_ready import wait_px4_ready
+    from offboard.lab.sitl_ready import PX4_RIG_PARAMS, wait_px4_ready
 
     sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
     yield from _ready(sitl, lambda url: wait_px4_ready(url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS),

@@ -10,7 +10,6 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
@@ -19,7 +18,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
 from offboard.flight.procs import free_udp_port  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",
          "--set", "controller.rate_hz=100", "--set", "sim.settle_time_s=1", "--set", "sim.att_settle_time_s=1",

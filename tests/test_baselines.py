@@ -4,27 +4,27 @@ SE(3). Each has the cascade's interface; numbers are asserted, not just "it ran"
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from offboard.config import load_config
-from offboard.control.euler_ftsmc import (EulerFTSMC, body_from_euler, euler_of_quat, euler_rate_derivative_term,
+from offboard.control.baselines.euler_ftsmc import (EulerFTSMC, body_from_euler, euler_of_quat, euler_rate_derivative_term,
                                           euler_rates)
-from offboard.control.geometric import GeometricSE3, lee_torque, quat_to_rot, rot_to_quat
-from offboard.control.px4_cascade import PX4Cascade
+from offboard.control.baselines.geometric import GeometricSE3, lee_torque, quat_to_rot, rot_to_quat
+from offboard.control.baselines.px4_cascade import PX4Cascade
 from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
 from offboard.core.types import Reference, VehicleState
 from sim_bridge.closed_loop import attitude_reference, run_closed_loop
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import REPO
+
 BASELINES = [EulerFTSMC, PX4Cascade, GeometricSE3]
 NOMINAL = ["sim.param_variation.enabled=false"]
 
 
 def _cfg(*sets):
-    return load_config(ROOT / "config" / "default.yaml", [*NOMINAL, *sets])
+    return load_config(REPO / "config" / "default.yaml", [*NOMINAL, *sets])
 
 
 def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):

@@ -6,29 +6,29 @@ vertical thrust priority and anti-windup, the geometric controller with integral
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from offboard.lab import compare as cmp
 from offboard.config import load_config
-from offboard.control import px4
+from offboard.control import px4_loops as px4
 from offboard.control.cascade import Cascade
-from offboard.control.euler_ftsmc import EulerFTSMC, _AngleFilter, euler_of_quat
-from offboard.control.geometric import GeometricIntegral, GeometricSE3
-from offboard.control.px4_cascade import PX4Cascade
+from offboard.control.baselines.euler_ftsmc import EulerFTSMC, _AngleFilter, euler_of_quat
+from offboard.control.baselines.geometric import GeometricIntegral, GeometricSE3
+from offboard.control.baselines.px4_cascade import PX4Cascade
 from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
 from offboard.flight.outputs import command_of, torque_authority_nm, world_yaw_rate
 from offboard.core.types import ControlOutput, Reference, VehicleState
 from sim_bridge.closed_loop import run_closed_loop
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import REPO
+
 NOMINAL = ["sim.param_variation.enabled=false"]
 
 
 def _cfg(*sets, base="default.yaml"):
-    return load_config(ROOT / "config" / base, [*NOMINAL, *sets])
+    return load_config(REPO / "config" / base, [*NOMINAL, *sets])
 
 
 def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
@@ -55,7 +55,7 @@ def test_euler_angle_filter_follows_a_ramp_without_a_sawtooth():
 @pytest.mark.slow
 def test_euler_tracks_at_a_50_hz_controller_rate():
     # As shipped it crashed here (6.3 m, 97 deg); measured now 0.9 mm, 0.2 deg.
-    sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
+    sset = cmp.load_scenarios(REPO / "config" / "scenarios.yaml")
     res = cmp.compare(sset, ["euler_ftsmc"], duration_s=30.0, jobs=1, only=["rate_50hz"])
     row = res["rows"][0]
     assert row["failure"] is None
@@ -186,7 +186,7 @@ def test_baseline_gains_come_from_the_config():
 def test_ours_as_published_is_a_row_with_the_paper_laws():
     assert {"abc_aftsmc_paper", "geometric_integral"} <= set(cmp.CONTROLLERS)
     cfg = _cfg()
-    paper = load_config(ROOT / "config" / "paper.yaml")
+    paper = load_config(REPO / "config" / "paper.yaml")
     c = cmp.make_controller("abc_aftsmc_paper", cfg)
     assert c.cfg.position == paper.position and c.cfg.attitude == paper.attitude
     assert c.cfg.vehicle == cfg.vehicle and c.cfg.sim == cfg.sim  # the scenario's vehicle and plant

@@ -12,7 +12,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +23,8 @@ from offboard.flight.mission import Phase
 from offboard.core.trajectory import CircleTrajectory, HoverTrajectory
 from offboard.core.types import Reference, VehicleState
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",
          "--set", "sim.settle_time_s=1", "--set", "sim.att_settle_time_s=1",

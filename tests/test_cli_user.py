@@ -12,7 +12,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,8 +27,9 @@ from offboard.core.mission_types import PHASE_CODE
 from offboard.core.trajectory import HoverTrajectory, PaperTrajectory
 from offboard.core.types import VehicleState
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT = ROOT / "config" / "default.yaml"
+from conftest import REPO
+
+DEFAULT = REPO / "config" / "default.yaml"
 
 
 def _free_udp_port() -> int:
@@ -39,7 +39,7 @@ def _free_udp_port() -> int:
 
 
 def _run(args, cwd, timeout=60):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "offboard", *args], cwd=cwd, capture_output=True, text=True,
                        timeout=timeout, env=env)
@@ -127,7 +127,7 @@ def test_every_option_has_help_and_the_description_is_current():
 
 
 def test_license_file_is_bsd_3_clause():
-    text = (ROOT / "LICENSE").read_text()
+    text = (REPO / "LICENSE").read_text()
     assert "BSD 3-Clause License" in text and "offboard contributors" in text
     assert "Neither the name of the copyright holder" in text
 
@@ -147,7 +147,6 @@ def test_simulate_says_where_its_files_are_and_prints_progress(tmp_path, capsys,
     prog = [line for line in err if "simulate  t = " in line]
     assert len(prog) >= 1 and "position error" in prog[0]
     assert (out / "simulate.csv").exists() and (out / "summary.json").exists()
-
 
 
 def test_simulate_json_has_no_progress_lines(capsys):
@@ -196,7 +195,7 @@ def test_config_errors_name_the_file_that_holds_the_key(tmp_path):
     with pytest.raises(ConfigError, match=rf"^{user}: vehicle.mass_kg"):
         load_flight_config(user)
     # a bad value in the vehicle file itself still names the vehicle file
-    (tmp_path / "v.yaml").write_text((ROOT / "config/vehicles/paper_3kg.yaml").read_text() + "\nmass_kg: -2\n")
+    (tmp_path / "v.yaml").write_text((REPO / "config/vehicles/paper_3kg.yaml").read_text() + "\nmass_kg: -2\n")
     user.write_text(f"extends: {DEFAULT}\nvehicle: v.yaml\n")
     with pytest.raises(ConfigError, match=rf"^{tmp_path / 'v.yaml'} \(via {user}\): vehicle.mass_kg"):
         load_config(user)
@@ -221,7 +220,7 @@ def test_a_preset_without_extends_gets_a_note_the_bundled_ones_do_not(tmp_path, 
     own.write_text("attitude: {gamma1: 3}\n")
     note = defaults_note(own)
     assert note and "no extends" in note and "built-in defaults" in note
-    assert defaults_note(ROOT / "config" / "paper.yaml") is None
+    assert defaults_note(REPO / "config" / "paper.yaml") is None
     assert defaults_note(DEFAULT) is None
     assert cli.main(["simulate", "--config", str(own), "--duration", "0.05", "--json"]) == 0
     assert f"offboard: note: {own} has no extends" in capsys.readouterr().err
@@ -370,7 +369,7 @@ def test_takeoff_ends_with_the_trajectorys_velocity_and_acceleration():
 # --- Monte Carlo ----------------------------------------------------------------------------
 
 def test_monte_carlo_counts_every_miss_as_a_failure_with_its_reason():
-    sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
+    sset = cmp.load_scenarios(REPO / "config" / "scenarios.yaml")
     mc = MC.monte_carlo(sset, 1, ["abc_aftsmc"], "paper", duration_s=1.0, seed=0, jobs=1,
                          spec=MC.MonteCarloSpec(success_rmse_m=1e-9))
     s = mc["stats"]["abc_aftsmc"]

@@ -6,7 +6,6 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +13,10 @@ import pytest
 from offboard.config import load_config
 from sim_bridge.closed_loop import run_closed_loop
 
-ROOT = Path(__file__).resolve().parent.parent
-PAPER = ROOT / "config" / "paper.yaml"
-DEFAULT = ROOT / "config" / "default.yaml"
+from conftest import REPO
+
+PAPER = REPO / "config" / "paper.yaml"
+DEFAULT = REPO / "config" / "default.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +133,7 @@ JSON_KEYS = {"pos_rmse_m", "pos_rmse_settled_m", "final_pos_err_m", "att_err_max
              "sim_s"}
 
 
-def _offboard(*args, cwd=ROOT):
+def _offboard(*args, cwd=REPO):
     return subprocess.run([sys.executable, "-m", "offboard.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=120)
 

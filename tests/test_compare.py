@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
@@ -11,8 +10,9 @@ from offboard.lab import compare as cmp
 from offboard.lab import monte_carlo as MC
 from offboard.cli.main import main
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = ROOT / "config" / "scenarios.yaml"
+from conftest import REPO
+
+SCENARIOS = REPO / "config" / "scenarios.yaml"
 
 
 def test_scenario_file_has_every_scenario_of_the_issue():
@@ -76,7 +76,6 @@ def test_monte_carlo_stats_and_progress(capsys):
                                                                 if r["controller"] == "abc_aftsmc"]
 
 
-
 def test_monte_carlo_over_vehicles_flies_each_in_turn_and_names_every_crash():
     """``vehicles``: draw k on vehicles[k % n], the vehicle in each row and in the table's
     title, baselines on the base preset; ``extra`` reaches every flight; a crash has its draw,
@@ -124,7 +123,7 @@ BAD = {
 def test_bad_scenarios_file_is_one_line_exit_2(case, tmp_path, capsys):
     text, needle = BAD[case]
     f = tmp_path / "scenarios.yaml"
-    f.write_text(text.replace("{base}", str(ROOT / "config" / "default.yaml")))
+    f.write_text(text.replace("{base}", str(REPO / "config" / "default.yaml")))
     rc = main(["compare", "--scenarios", str(f), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2
@@ -148,7 +147,7 @@ def test_failure_classes_crash_and_ok():
     # Falling at 8 m/s, 1 m above the ground: full thrust (T/W 2.5) needs 2.2 m to stop it,
     # so the PX4 cascade hits the ground faster than 2 m/s; ours from rest does not.
     th = (5.0, 30.0, 2.0, 0.1, 5.0)
-    base = str(ROOT / "config" / "default.yaml")
+    base = str(REPO / "config" / "default.yaml")
     crash = cmp.run_task(cmp.Task("t", "px4_cascade", base, ("sim.initial.pos_ned_m=[0, 0, -1]",
                                                            "sim.initial.vel_ned_m_s=[0, 0, 8]"), 3.0, 0.0, th))
     ok = cmp.run_task(cmp.Task("t", "abc_aftsmc", base, ("sim.initial.pos_ned_m=[0, 0, -1]",), 3.0, 0.0, th))
@@ -169,7 +168,7 @@ def test_reach_time_is_entering_and_staying():
 def test_scenario_file_presets_fly_their_controller_and_untuned_ignores_them(tmp_path, capsys):
     """`presets:` of a scenario file gives a controller its own preset; --preset wins over it;
     --untuned flies the base."""
-    default = ROOT / "config" / "default.yaml"
+    default = REPO / "config" / "default.yaml"
     (tmp_path / "geo.yaml").write_text(f"extends: {default}\nbaselines: {{geometric: {{kx_scale: 3.0}}}}\n")
     (tmp_path / "bad.yaml").write_text(f"extends: {default}\nbaselines: {{geometric: {{kx_scale: -1}}}}\n")
     f = tmp_path / "scenarios.yaml"

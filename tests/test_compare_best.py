@@ -6,10 +6,10 @@ import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-spec = importlib.util.spec_from_file_location("compare_best", ROOT / "tools" / "compare_best.py")
+from conftest import REPO
+
+spec = importlib.util.spec_from_file_location("compare_best", REPO / "tools" / "compare_best.py")
 cb = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(cb)
 
@@ -29,9 +29,9 @@ def test_better_of_the_two_and_failures_last(tmp_path):
     assert "| a | pos_rmse_settled_m | 2 | 1 u | 4 | 2.00 (geometric) |" in text
     (tmp_path / "t.json").write_text(json.dumps(tuned))
     (tmp_path / "u.json").write_text(json.dumps(untuned))
-    out = subprocess.run([sys.executable, str(ROOT / "tools" / "compare_best.py"), str(tmp_path / "t.json"),
+    out = subprocess.run([sys.executable, str(REPO / "tools" / "compare_best.py"), str(tmp_path / "t.json"),
                           str(tmp_path / "u.json")], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == text
-    bad = subprocess.run([sys.executable, str(ROOT / "tools" / "compare_best.py"), str(tmp_path / "nope.json"),
+    bad = subprocess.run([sys.executable, str(REPO / "tools" / "compare_best.py"), str(tmp_path / "nope.json"),
                           str(tmp_path / "u.json")], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "nope.json" in bad.stderr

@@ -9,12 +9,12 @@ from pathlib import Path
 
 from offboard.lab import compare as cmp
 
-ROOT = Path(__file__).resolve().parent.parent
+from conftest import REPO
 
 
 def _scenarios(tmp_path: Path) -> Path:
     p = tmp_path / "sc.yaml"
-    p.write_text(f"base: {ROOT / 'config' / 'default.yaml'}\nduration_s: 0.4\nscenarios:\n"
+    p.write_text(f"base: {REPO / 'config' / 'default.yaml'}\nduration_s: 0.4\nscenarios:\n"
                  "  - name: tilted\n    set: [\"trajectory.type=hover\", \"trajectory.center_ned_m=[0, 0, -5]\", "
                  "\"sim.initial.pos_ned_m=[0, 0, -5]\", \"sim.initial.rpy_deg=[20, 0, 0]\"]\n")
     return p

@@ -6,13 +6,12 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
-from pathlib import Path
 
 from offboard.cli import docs_config
 from offboard.core.params import Config, PositionGains
 from offboard.flight.params import FlightParams
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
 
 
 def _leaves(cls, prefix=""):

@@ -28,9 +28,10 @@ import pytest
 from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
 from offboard.flight.procs import free_udp_port
 
+from conftest import REPO
+
 pytestmark = pytest.mark.network
 
-REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
 SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",
          "--set", "controller.rate_hz=100", "--set", "sim.settle_time_s=1", "--set", "sim.att_settle_time_s=1",

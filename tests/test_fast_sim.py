@@ -8,7 +8,6 @@ on every recorded column, not a tolerance.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ from offboard.config import load_config
 from sim_bridge.closed_loop import make_plant, run_closed_loop
 from sim_bridge.dynamics import rk4_step, rk4_step_reference
 
-ROOT = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 
 # default.yaml: rotors with lag and limits, 250 Hz control, 1 kHz physics, on the ground at start
 SCENARIOS = {
@@ -38,7 +38,7 @@ SCENARIOS = {
 
 def _fly(name: str, reference: bool, duration_s: float = 3.0):
     path, overrides = SCENARIOS[name]
-    cfg = load_config(ROOT / "config" / path, overrides)
+    cfg = load_config(REPO / "config" / path, overrides)
     return run_closed_loop(cfg, duration_s=duration_s, reference=reference)
 
 
@@ -68,7 +68,7 @@ def test_scenarios_reach_what_they_are_for():
 @pytest.mark.parametrize("overrides", [[], ["vehicle.motor_time_constant_s=0.0"], ["sim.motors=false"]])
 def test_step_fast_equals_reference_with_saturated_and_unsaturated_commands(overrides):
     """Plant steps alone, rotor commands below, inside and above the limits (clamped)."""
-    cfg = load_config(ROOT / "config" / "default.yaml",
+    cfg = load_config(REPO / "config" / "default.yaml",
                       ["sim.drag_linear_n_s_m=[0.1, 0.2, 0.3]", "sim.gust_amplitude_m_s=[1.0, 0.0, 0.5]", *overrides])
     p = make_plant(cfg).p
     x = [0.1, -0.2, -3.0, 0.4, -0.3, 0.2, 0.96, 0.2, -0.1, 0.17, 0.5, -0.4, 0.3, 300.0, 350.0, 400.0, 450.0]
@@ -96,7 +96,7 @@ def _draw_configs(overrides: list[str]):
         ["vehicle.arm_length_m=0.3", "vehicle.rotor_drag_coeff=2.5e-7", "vehicle.rotor_speed_max_rad_s=900.0",
          "sim.ground_down_m=0.5"],
     ]
-    return [load_config(ROOT / "config" / "default.yaml", [*base, *d]) for d in draws]
+    return [load_config(REPO / "config" / "default.yaml", [*base, *d]) for d in draws]
 
 
 @pytest.mark.parametrize("overrides", [[], ["vehicle.motor_time_constant_s=0.0"], ["sim.motors=false"]])
@@ -146,7 +146,7 @@ def test_monte_carlo_figures_fast_and_batched_equal_reference(monkeypatch):
     import offboard.lab.compare as cmp
     import offboard.lab.monte_carlo as MC
 
-    sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
+    sset = cmp.load_scenarios(REPO / "config" / "scenarios.yaml")
     args = (sset, 2, ["abc_aftsmc", "geometric"], "paper")
     fast = MC.monte_carlo(*args, duration_s=4.0, seed=5, jobs=1)  # 4 flights: below the batch size
     monkeypatch.setattr(MC, "BATCH_MIN_FLIGHTS", 1)
@@ -168,7 +168,7 @@ def test_closed_loop_batch_equals_single_flights():
     from offboard.lab.compare import make_controller
     from sim_bridge.closed_loop import run_closed_loop_batch
 
-    cfgs = [load_config(ROOT / "config" / "default.yaml", [
+    cfgs = [load_config(REPO / "config" / "default.yaml", [
         f"sim.plant_mass_scale={1.0 + 0.1 * j}", f"sim.force_disturbance_ned_n=[{0.3 * j}, 0.0, 0.0]",
         "sim.noise_pos_m=0.01", f"sim.seed={j}", f"sim.initial.pos_ned_m=[0.0, 0.0, {-2.0 * (j % 2)}]"])
         for j in range(4)]
@@ -191,7 +191,7 @@ def test_compare_rows_fast_equal_reference(scenario):
 
     import offboard.lab.compare as cmp
 
-    sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
+    sset = cmp.load_scenarios(REPO / "config" / "scenarios.yaml")
     sc = next(s for s in sset.scenarios if s.name == scenario)
     th = (sset.divergence_m, sset.attitude_deg, sset.crash_speed_m_s, sset.reach_pos_m, sset.reach_att_deg)
     task = cmp.Task(sc.name, "abc_aftsmc", str(sset.base), tuple(sc.overrides), 4.0, sc.judge_after_s, th,

@@ -9,14 +9,14 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from offboard.cli.flight_run import start_vehicle, stop_vehicle, vehicle_command  # noqa: E402
 from offboard.flight.procs import free_udp_port
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 # a short flight: 1 m hover above the start, figures settled after 1 s, wide bounds
 SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",

@@ -1,28 +1,28 @@
-"""The INDI baseline (offboard/control/indi.py): its filter, its actuator model, its trim, the
+"""The INDI baseline (offboard/control/baselines/indi.py): its filter, its actuator model, its trim, the
 flat feed-forward, and closed-loop figures on the bundled plant (numbers asserted)."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import integrate, signal
 
 from offboard.config import load_config
-from offboard.control.indi import Butterworth2, IndiFlatness, MotorModel, butterworth2_coefficients
+from offboard.control.baselines.indi import Butterworth2, IndiFlatness, MotorModel, butterworth2_coefficients
 from offboard.core.trajectory import make_trajectory
 from offboard.core.types import Reference, VehicleState
 from offboard.lab import compare as cmp
 from sim_bridge.closed_loop import run_closed_loop
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import REPO
+
 NOMINAL = ["sim.param_variation.enabled=false"]
 
 
 def _cfg(*sets):
-    return load_config(ROOT / "config" / "default.yaml", [*NOMINAL, *sets])
+    return load_config(REPO / "config" / "default.yaml", [*NOMINAL, *sets])
 
 
 def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
@@ -187,7 +187,7 @@ def test_ninety_degree_flip_settles():
 
 def test_registered_as_a_tuned_baseline():
     assert "indi" in cmp.CONTROLLERS and cmp.OURS != "indi"
-    sset = cmp.load_scenarios(ROOT / "config" / "scenarios.yaml")
-    assert sset.preset_of("indi") == ROOT / "config" / "tuned" / "indi.yaml"
+    sset = cmp.load_scenarios(REPO / "config" / "scenarios.yaml")
+    assert sset.preset_of("indi") == REPO / "config" / "tuned" / "indi.yaml"
     tuned = load_config(sset.preset_of("indi"))
     assert cmp.make_controller("indi", tuned).name == "indi"

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 ROOTS = ("offboard", "sim_bridge")
 MAX_LINES = 650
 TOP_LEVEL_MODULES = {"__init__.py", "__main__.py", "config.py", "controllers.py"}

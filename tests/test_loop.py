@@ -218,7 +218,7 @@ def test_geofence_and_tilt_guard():
 
 def test_torque_authority_matches_the_vehicle_decoder():
     from offboard.core.allocation import allocation_matrix
-    from offboard.control.px4 import torque_max_nm
+    from offboard.control.px4_loops import torque_max_nm
 
     cfg = load_flight_config("config/default.yaml").base
     v = cfg.vehicle

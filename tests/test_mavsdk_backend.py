@@ -16,6 +16,8 @@ import pytest
 
 from offboard.flight.procs import free_udp_port
 
+from conftest import REPO
+
 try:
     import mavsdk.asyncio  # noqa: F401
     _IMPORT_ERROR = None
@@ -24,7 +26,6 @@ except Exception as exc:  # noqa: BLE001 - any failure of the binary package
 
 pytestmark = pytest.mark.skipif(_IMPORT_ERROR is not None, reason=f"mavsdk cannot be imported: {_IMPORT_ERROR}")
 
-REPO = Path(__file__).resolve().parent.parent
 CONFIG = str(REPO / "config" / "default.yaml")
 
 

@@ -4,7 +4,6 @@ and the example of the docs flies the cascade one step against scipy's rotation 
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 import offboard
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 
 def test_every_exported_name_resolves():

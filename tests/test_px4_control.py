@@ -1,4 +1,4 @@
-"""offboard.control.px4: gains, structure and limits of the PX4-style pieces."""
+"""offboard.control.px4_loops: gains, structure and limits of the PX4-style pieces."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.control import px4
+from offboard.control import px4_loops as px4
 from offboard.core.geometry import q_from_euler_rpy, q_mul, q_from_axis_angle
 
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-README = (ROOT / "README.md").read_text(encoding="utf-8")
+from conftest import REPO
+
+README = (REPO / "README.md").read_text(encoding="utf-8")
 
 
 def _cited_paths() -> set[str]:
@@ -30,5 +30,5 @@ def test_readme_is_short():
 def test_every_cited_path_exists():
     paths = _cited_paths()
     assert len(paths) >= 15  # the check reads the links and code spans it should
-    missing = sorted(p for p in paths if not (ROOT / p).exists())
+    missing = sorted(p for p in paths if not (REPO / p).exists())
     assert not missing, missing

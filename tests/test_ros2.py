@@ -11,7 +11,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,7 +20,8 @@ from scipy.spatial.transform import Rotation
 from offboard.bus import ros2 as R
 from offboard.core.types import VehicleState
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 
 # the type hashes that rosidl_generator_c writes into a generated *__description.c (the

@@ -8,13 +8,13 @@ import shutil
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import pytest
 
 from offboard.flight import rt
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="SCHED_FIFO is Linux-only")
 

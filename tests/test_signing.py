@@ -17,7 +17,8 @@ import pytest
 from offboard.mavlink import link as L
 from offboard.mavlink.signing import SigningError, SigningKey, load_key, parse_key, signing_timestamp, write_key
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
+
 CONFIG = str(REPO / "config" / "default.yaml")
 SHORT = ["--set", "trajectory.type=hover", "--set", "trajectory.center_ned_m=[0,0,-1]",
          "--set", "controller.rate_hz=100", "--set", "sim.settle_time_s=1", "--set", "sim.att_settle_time_s=1",

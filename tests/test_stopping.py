@@ -21,7 +21,7 @@ import pytest
 
 from offboard.flight import procs
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
 
 
 class _Cmd:

@@ -3,7 +3,6 @@ several workers on one study, and the one-line errors."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -20,9 +19,10 @@ from offboard.lab import tune
 from offboard.cli.main import main
 from offboard.config import ConfigError, config_to_dict, load_config
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = ROOT / "config" / "scenarios.yaml"
-DEFAULT = ROOT / "config" / "default.yaml"
+from conftest import REPO
+
+SCENARIOS = REPO / "config" / "scenarios.yaml"
+DEFAULT = REPO / "config" / "default.yaml"
 # two short scenarios: each trial flies 2 x 1.5 simulated seconds
 SHORT = ["--controller", "abc_aftsmc", "--scenarios", "paper,flip_pure_pitch", "--duration", "1.5"]
 
@@ -73,7 +73,7 @@ def test_every_compare_controller_has_a_space_and_it_passes_the_checks():
     sset = cmp.load_scenarios(SCENARIOS)
     tree = _tree()
     for c in (c for c in cmp.CONTROLLERS if c != cmp.OURS_PUBLISHED):  # the published row is not tuned
-        space = tune.load_space(ROOT / "config" / "tune" / f"{c}.yaml", tree, c)
+        space = tune.load_space(REPO / "config" / "tune" / f"{c}.yaml", tree, c)
         for sc in sset.scenarios[:1]:  # the scenarios override no gain
             tune.check_space(space, sset.base, sc.overrides, tree)
         start = tune.base_values(space, tree)  # the untuned controller is the first trial
@@ -95,7 +95,7 @@ def test_overrides_set_list_items_and_tied_keys(tmp_path):
 
 def test_preset_extends_the_base_and_loads_with_the_tuned_values(tmp_path):
     tree = _tree()
-    space = tune.load_space(ROOT / "config" / "tune" / "px4_cascade.yaml", tree)
+    space = tune.load_space(REPO / "config" / "tune" / "px4_cascade.yaml", tree)
     vals = {p.key: math.sqrt(p.low * p.high) for p in space.params}
     out = tune.write_preset(tmp_path / "sub" / "px4.yaml", DEFAULT, "px4_cascade", space, vals, tree, ["a header"])
     text = out.read_text()
@@ -108,9 +108,9 @@ def test_preset_extends_the_base_and_loads_with_the_tuned_values(tmp_path):
 
 
 def test_px4_and_geometric_presets_default_to_the_untuned_gains():
-    from offboard.control import px4
-    from offboard.control.geometric import GeometricSE3
-    from offboard.control.px4_cascade import PX4Cascade
+    from offboard.control import px4_loops as px4
+    from offboard.control.baselines.geometric import GeometricSE3
+    from offboard.control.baselines.px4_cascade import PX4Cascade
 
     cfg = load_config(DEFAULT)
     c = PX4Cascade(cfg)
@@ -203,7 +203,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def _env():
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
+    return {**os.environ, "PYTHONPATH": str(REPO)}
 
 
 def test_sigint_stops_within_2_s_and_the_same_command_resumes(tmp_path):

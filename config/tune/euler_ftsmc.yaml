@@ -1,6 +1,6 @@
 # Search space of `offboard tune --controller euler_ftsmc` (docs/tuning.md). The Euler FTSMC
 # reads the shared position keys and maps attitude keys to its own gains
-# (offboard/control/euler_ftsmc.py): alpha = gamma1 / 3, beta = gamma2 / (1.5 2^r), k1 = mu1,
+# (offboard/control/baselines/euler_ftsmc.py): alpha = gamma1 / 3, beta = gamma2 / (1.5 2^r), k1 = mu1,
 # k2 = max(K_hat0) / 1.5.
 controller: euler_ftsmc
 parameters:

@@ -1,5 +1,5 @@
 # Search space of `offboard tune --controller geometric` (docs/tuning.md): factors on the
-# vehicle-scaled gains of Lee et al. (offboard/control/geometric.py); 1 keeps that scaling.
+# vehicle-scaled gains of Lee et al. (offboard/control/baselines/geometric.py); 1 keeps that scaling.
 controller: geometric
 parameters:
   baselines.geometric.kx_scale: {low: 0.2, high: 5.0, log: true}

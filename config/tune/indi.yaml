@@ -1,5 +1,5 @@
 # Search space of `offboard tune --controller indi` (docs/tuning.md): factors on the
-# vehicle-scaled gains of the INDI baseline (offboard/control/indi.py; 1 keeps that scaling)
+# vehicle-scaled gains of the INDI baseline (offboard/control/baselines/indi.py; 1 keeps that scaling)
 # and the cut-offs of its two filter pairs (held at a quarter of the loop rate at most).
 controller: indi
 parameters:

@@ -17,7 +17,7 @@ counters and the truth against the firmware's estimate (docs/ardupilot-physics.m
 
 ``--autopilot px4-sitl`` does the same with PX4's own firmware (SIH physics, airframe 10040):
 a fresh temporary folder and a free instance number, the test rig's estimator tuning for
-SIH's sensor noise set first (:data:`PX4_RIG_PARAMS`), a bounded wait until it can arm
+SIH's sensor noise set first (``offboard.lab.sitl_ready.PX4_RIG_PARAMS``), a bounded wait until it can arm
 (``offboard.lab.sitl_ready.wait_px4_ready``), the demo with ``config/px4-sih.yaml`` unless
 ``--config``, and PX4's folder (``px4.log``, ``log/*/*.ulg``, its parameters) copied to
 ``OUT/sitl/``. Outputs ``rates`` and ``attitude`` (SET_ATTITUDE_TARGET), ``position`` (PX4's
@@ -35,13 +35,6 @@ SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0}
 
 PX4_SITL_CONFIG = "config/px4-sih.yaml"
 PX4_SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0, "torque": 100.0}
-# The test rig's estimator tuning, not a change to the vehicle: SIH's simulated IMU noise
-# (accelerometer 0.5/1.7/1.4 m/s^2, gyro 0.14/0.07/0.03 rad/s per 4 ms sample, sih.cpp
-# reconstruct_sensors_signals) is 3-10x what EKF2's defaults (EKF2_ACC_NOISE 0.35,
-# EKF2_GYR_NOISE 0.015) assume; with these PX4's own position hold on SIH improves from
-# 0.24/0.32 m to 0.07/0.15 m rms (tools/px4_sih/README.md). A fresh SITL in a fresh folder is
-# thrown away after the flight, so nothing is restored.
-PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
 
 
 def _flight_setup(config: str, overrides: list, args):
@@ -240,7 +233,7 @@ def cmd_demo_px4_sitl(args) -> int:
     from offboard.lab import sitl as S
     from offboard.cli.common import EXIT_FAILED
     from offboard.cli.flight_run import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
-    from offboard.lab.sitl_ready import PX4_TIMEOUT_S, NotReady, wait_px4_ready
+    from offboard.lab.sitl_ready import PX4_RIG_PARAMS, PX4_TIMEOUT_S, NotReady, wait_px4_ready
 
     if args.output not in PX4_SITL_DEMO_RATE_HZ:
         raise _usage(f"--autopilot px4-sitl: --output {args.output} is not offered")

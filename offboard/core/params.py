@@ -287,7 +287,7 @@ class Acceptance:
 @dataclass(frozen=True)
 class PX4BaselineGains:
     """Gains of the ``px4_cascade`` baseline, by PX4 parameter name (defaults: PX4's own,
-    ``offboard.control.px4``). Rate gains in PX4's normalized-torque units."""
+    ``offboard.control.px4_loops``). Rate gains in PX4's normalized-torque units."""
 
     mpc_xy_p: float = _f(0.95, ge=0.0)  # [1/s]
     mpc_z_p: float = _f(1.0, ge=0.0)  # [1/s]
@@ -311,7 +311,7 @@ class PX4BaselineGains:
 class GeometricBaselineGains:
     """Gains of the ``geometric`` (Lee et al. 2010) and ``geometric_integral`` (Goodarzi,
     Lee & Lee 2013) baselines. A gain left out (None) is Lee's example scaled to the vehicle
-    (``offboard.control.geometric``)."""
+    (``offboard.control.baselines.geometric``)."""
 
     kx_n_m: Optional[Vec3] = _f(None, ge=0.0)
     kv_n_s_m: Optional[Vec3] = _f(None, ge=0.0)
@@ -336,7 +336,7 @@ class GeometricBaselineGains:
 class IndiBaselineGains:
     """Gains of the ``indi`` baseline (flatness feed-forward position loop, incremental
     nonlinear dynamic inversion of the thrust vector and of the angular acceleration;
-    ``offboard.control.indi``). A gain left out (None) is scaled to the vehicle there."""
+    ``offboard.control.baselines.indi``). A gain left out (None) is scaled to the vehicle there."""
 
     pos_p_1_s2: Optional[Vec3] = _f(None, ge=0.0)  # commanded acceleration per m of position error [1/s^2]
     pos_d_1_s: Optional[Vec3] = _f(None, ge=0.0)  # per m/s of velocity error [1/s]
@@ -345,7 +345,7 @@ class IndiBaselineGains:
     att_p_1_s: Optional[Vec3] = _f(None, ge=0.0)  # rate setpoint per rad of tilt (roll, pitch) and yaw error [1/s]
     rate_p_1_s: Optional[Vec3] = _f(None, gt=0.0)  # angular acceleration per rad/s of rate error [1/s]
     # bound of the attitude P's rate (feed-forward apart); None: only the braking bound
-    # sqrt(2 alpha_brake angle) of offboard.control.indi
+    # sqrt(2 alpha_brake angle) of offboard.control.baselines.indi
     rate_max_rad_s: Optional[Vec3] = _f(None, gt=0.0)
     # cut-offs of the second-order Butterworth low-passes, each held at a quarter of the
     # controller's rate at most: the angular loop's (gyro derivative and torque estimate alike)

@@ -48,7 +48,7 @@ def torque_authority_nm(v: VehicleParams) -> np.ndarray:
     torque rows, so the largest torque about axis i with every w_j^2 in [w_min^2, w_max^2]
     is (w_max^2 - w_min^2) * (sum of the positive A_ij) = 0.5 sum_j |A_ij| (w_max^2 - w_min^2):
     full authority about a mid-range thrust. This is the same number as
-    ``offboard.control.px4.torque_max_nm``, so the bundled vehicle decodes it alike.
+    ``offboard.control.px4_loops.torque_max_nm``, so the bundled vehicle decodes it alike.
     """
     span = v.rotor_speed_max_rad_s ** 2 - v.rotor_speed_min_rad_s ** 2
     return 0.5 * np.abs(allocation_matrix(v)[1:4]).sum(axis=1) * span

@@ -20,7 +20,7 @@ class ActuatorLimit:
 
     def __init__(self, ctrl, cfg):
         from offboard.core.allocation import ThrustCurve, allocation_matrix
-        from offboard.control.px4 import torque_max_nm
+        from offboard.control.px4_loops import torque_max_nm
 
         v = cfg.vehicle
         self.inner = ctrl

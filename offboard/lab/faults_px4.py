@@ -29,11 +29,10 @@ from pathlib import Path
 from typing import Mapping, Optional
 
 from offboard.lab.faults import REPO, Outcome, _HeartbeatTap, _Procs
+from offboard.lab.sitl_ready import PX4_RIG_PARAMS
 
-MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
-RIG_PARAMS: dict[str, float] = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
+RIG_PARAMS: dict[str, float] = dict(PX4_RIG_PARAMS)
 PX4_CONFIG = str(REPO / "config" / "px4-sih.yaml")
-READY_HOLD_S = 1.0  # the pre-arm bit healthy this long
 
 
 class Px4NotReady(RuntimeError):
@@ -52,33 +51,16 @@ def parse_params(items) -> dict[str, float]:
 
 
 def prepare_px4(url: str, params: Mapping[str, float], timeout_s: float = 60.0) -> dict:
-    """Set ``params`` over a direct link, then wait for PX4's pre-arm checks to pass;
-    {"params": {name: echoed value}, "ready_s": seconds}. :class:`Px4NotReady` otherwise."""
-    from offboard.mavlink import link as L
+    """Set ``params`` over a direct link, then wait until PX4 can arm (the readiness wait of
+    the demos, ``offboard.lab.sitl_ready.wait_px4_ready``); {"params": {name: echoed value},
+    "ready_s": seconds}. :class:`Px4NotReady` otherwise."""
+    from offboard.lab.sitl_ready import NotReady, wait_px4_ready
 
-    t0 = time.monotonic()
-    link = L.MavlinkLink(time.monotonic, sysid=253, compid=190)
     try:
-        link.open(url)
-        link.wait_heartbeat(min(20.0, timeout_s))
-        echoed = {}
-        for name, value in params.items():
-            link.param_get(name)  # learns the type (INT32 goes bytewise)
-            echoed[name] = link.param_set(name, value)
-        healthy_since: Optional[float] = None
-        while True:
-            now = time.monotonic()
-            for m in link.poll():
-                if m.get_type() == "SYS_STATUS" and (m.get_srcSystem(), m.get_srcComponent()) == link.target:
-                    ok = bool(m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK)
-                    healthy_since = (healthy_since or now) if ok else None
-            if healthy_since is not None and now - healthy_since >= READY_HOLD_S:
-                return {"params": echoed, "ready_s": round(now - t0, 2)}
-            if now - t0 > timeout_s:
-                raise Px4NotReady(f"PX4 at {url}: pre-arm checks not passed within {timeout_s:g} s")
-            time.sleep(0.02)
-    finally:
-        link.close()
+        r = wait_px4_ready(url, timeout_s, params=dict(params))
+    except NotReady as exc:
+        raise Px4NotReady(str(exc)) from None
+    return {"params": r.params, "ready_s": r.ready_s}
 
 
 class Px4SitlVehicle:

@@ -71,6 +71,14 @@ EKF_FORBIDDEN = EKF_CONST_POS_MODE | EKF_UNINITIALIZED
 ESTIMATOR_NEEDED = 1 | 2 | 4 | 16 | 32  # attitude, horizontal/vertical velocity, absolute position
 MAV_STATE_STANDBY = 3
 
+# PX4: the test rig's estimator tuning, not a change to the vehicle: SIH's simulated IMU noise
+# (accelerometer 0.5/1.7/1.4 m/s^2, gyro 0.14/0.07/0.03 rad/s per 4 ms sample, sih.cpp
+# reconstruct_sensors_signals) is 3-10x what EKF2's defaults (EKF2_ACC_NOISE 0.35,
+# EKF2_GYR_NOISE 0.015) assume; with these PX4's own position hold on SIH improves from
+# 0.24/0.32 m to 0.07/0.15 m rms (tools/px4_sih/README.md). A fresh SITL in a fresh folder is
+# thrown away after the flight, so nothing is restored.
+PX4_RIG_PARAMS = {"EKF2_GYR_NOISE": 0.1, "EKF2_ACC_NOISE": 1.0}
+
 DEFAULT_TIMEOUT_S = 90.0
 PX4_TIMEOUT_S = 40.0  # a fresh PX4 SIH is ready after about 6 s
 
@@ -139,13 +147,21 @@ def _text(m) -> str:
     return t.rstrip("\x00").strip()
 
 
-class _Watch:
+class _WatchBase:
+    """Feeds a readiness record from the target's messages (``feed``) until ``done``."""
+
+    record: type = type(None)
+
     def __init__(self, t0: float, clock: Callable[[], float], target: tuple[int, int], log) -> None:
-        self.r = Readiness()
+        self.r = self.record()
         self.t0, self.clock, self.target, self.log = t0, clock, target, log
 
     def now(self) -> float:
         return round(self.clock() - self.t0, 3)
+
+
+class _Watch(_WatchBase):
+    record = Readiness
 
     def feed(self, m) -> None:
         if (m.get_srcSystem(), m.get_srcComponent()) != self.target:
@@ -190,16 +206,16 @@ class _Watch:
                                            r.local_position_s))
 
 
-def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
-                         log: Callable[[str], None] = lambda s: None,
-                         clock: Callable[[], float] = time.monotonic,
-                         heartbeat_timeout_s: float = 15.0, restore_intervals: bool = True) -> Readiness:
-    """Listen on ``url`` (closed again before returning) until the ArduPilot autopilot there
-    is ready to arm in GUIDED (see the module docstring); :class:`NotReady` after
-    ``timeout_s``. Asks for GPS_RAW_INT, SYS_STATUS, EKF_STATUS_REPORT at 2 Hz and
-    LOCAL_POSITION_NED at 4 Hz; with ``restore_intervals`` those go back to the firmware's
-    defaults once it is ready (nothing, for a new ground station), so that the next client
-    finds the link as a fresh vehicle would have it."""
+def _wait_ready(url: str, name: str, flavour: str, watch, empty, asked: tuple, timeout_s: float, *,
+                params: Optional[dict], log: Callable[[str], None], clock: Callable[[], float],
+                heartbeat_timeout_s: float, restore_intervals: bool, failure_text: Callable):
+    """The one readiness wait of both firmwares: discover the autopilot on ``url`` (it must be
+    ``flavour``), set ``params`` (each read first, so that an integer goes over as one, and
+    confirmed by its echo), ask for the ``asked`` (message id, Hz) streams, feed ``watch``
+    (made with t0, clock, target, log) until it is done or ``timeout_s`` passes (NotReady with
+    what is missing and ``failure_text`` of the readiness), then put the streams back to the
+    firmware's defaults (``restore_intervals``: the next client finds the link as a fresh
+    vehicle would have it). The readiness record; the link is closed again."""
     t0 = clock()
     link = L.MavlinkLink(clock)
     try:
@@ -207,14 +223,20 @@ def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
         try:
             disc = link.wait_heartbeat(min(heartbeat_timeout_s, timeout_s))
         except L.LinkTimeout as exc:
-            raise NotReady(str(exc), Readiness()) from None
-        if disc.flavour != "ardupilot":
-            raise NotReady(f"the autopilot on {url} is {disc.flavour}, not ArduPilot", Readiness())
-        w = _Watch(t0, clock, (disc.sysid, disc.compid), log)
+            raise NotReady(str(exc), empty()) from None
+        if disc.flavour != flavour:
+            raise NotReady(f"the autopilot on {url} is {disc.flavour}, not {name}", empty())
+        w = watch(t0, clock, (disc.sysid, disc.compid), log)
         w.r.heartbeat_s = w.now()
         link.on_message = w.feed
-        asked = ((MSG_GPS_RAW_INT, 2.0), (MSG_SYS_STATUS, 2.0), (MSG_EKF_STATUS_REPORT, 2.0),
-                 (MSG_LOCAL_POSITION_NED, 4.0))
+        for pname, value in (params or {}).items():
+            try:
+                link.param_get(pname)  # learns the type (an INT32 goes bytewise)
+                echoed = link.param_set(pname, float(value), timeout_s=3.0)
+            except L.LinkError as exc:
+                raise NotReady(f"{name} on {url}: setting {pname} = {value:g} failed ({exc})", w.r) from None
+            w.r.params[pname] = echoed
+            log(f"set {pname} = {echoed:g}")
         for mid, hz in asked:
             try:
                 link.set_message_interval(mid, hz, timeout_s=1.5)
@@ -225,10 +247,9 @@ def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
         while not w.done():
             now = clock()
             if now >= deadline:
-                r = w.r
-                why = r.last_prearm_text()
-                raise NotReady(f"ArduPilot on {url} not ready to arm within {timeout_s:g} s: waiting for "
-                               f"{', '.join(r.missing())}" + (f" (last: {why})" if why else ""), r)
+                why = failure_text(w.r)
+                raise NotReady(f"{name} on {url} not ready to arm within {timeout_s:g} s: waiting for "
+                               f"{', '.join(w.r.missing())}" + (f" (last: {why})" if why else ""), w.r)
             if now - last_hb >= 1.0:
                 link.send_heartbeat()
                 last_hb = now
@@ -245,6 +266,20 @@ def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
         return w.r
     finally:
         link.close()
+
+
+def wait_ardupilot_ready(url: str, timeout_s: float = DEFAULT_TIMEOUT_S, *,
+                         log: Callable[[str], None] = lambda s: None,
+                         clock: Callable[[], float] = time.monotonic,
+                         heartbeat_timeout_s: float = 15.0, restore_intervals: bool = True) -> Readiness:
+    """Listen on ``url`` until the ArduPilot autopilot there is ready to arm in GUIDED (see the
+    module docstring); :class:`NotReady` after ``timeout_s``. Asks for GPS_RAW_INT,
+    SYS_STATUS, EKF_STATUS_REPORT at 2 Hz and LOCAL_POSITION_NED at 4 Hz (``_wait_ready``)."""
+    asked = ((MSG_GPS_RAW_INT, 2.0), (MSG_SYS_STATUS, 2.0), (MSG_EKF_STATUS_REPORT, 2.0),
+             (MSG_LOCAL_POSITION_NED, 4.0))
+    return _wait_ready(url, "ArduPilot", "ardupilot", _Watch, Readiness, asked, timeout_s, params=None, log=log,
+                       clock=clock, heartbeat_timeout_s=heartbeat_timeout_s, restore_intervals=restore_intervals,
+                       failure_text=Readiness.last_prearm_text)
 
 
 # --- PX4 --------------------------------------------------------------------------------------
@@ -301,13 +336,8 @@ class Px4Readiness:
         return d
 
 
-class _Px4Watch:
-    def __init__(self, t0: float, clock: Callable[[], float], target: tuple[int, int], log) -> None:
-        self.r = Px4Readiness()
-        self.t0, self.clock, self.target, self.log = t0, clock, target, log
-
-    def now(self) -> float:
-        return round(self.clock() - self.t0, 3)
+class _Px4Watch(_WatchBase):
+    record = Px4Readiness
 
     def feed(self, m) -> None:
         if (m.get_srcSystem(), m.get_srcComponent()) != self.target:
@@ -356,59 +386,11 @@ class _Px4Watch:
 def wait_px4_ready(url: str, timeout_s: float = PX4_TIMEOUT_S, *, params: Optional[dict] = None,
                    log: Callable[[str], None] = lambda s: None, clock: Callable[[], float] = time.monotonic,
                    heartbeat_timeout_s: float = 15.0, restore_intervals: bool = True) -> Px4Readiness:
-    """Listen on ``url`` (closed again before returning) until the PX4 autopilot there can arm
-    (see the module docstring); :class:`NotReady` after ``timeout_s``. ``params`` (name ->
-    value) are set first, each confirmed by its PARAM_VALUE echo (the estimator takes its
-    noise parameters while it runs). Asks for GPS_RAW_INT, SYS_STATUS, ESTIMATOR_STATUS at
-    2 Hz; with ``restore_intervals`` those go back to PX4's defaults once it is ready."""
-    t0 = clock()
-    link = L.MavlinkLink(clock)
-    try:
-        link.open(url)
-        try:
-            disc = link.wait_heartbeat(min(heartbeat_timeout_s, timeout_s))
-        except L.LinkTimeout as exc:
-            raise NotReady(str(exc), Px4Readiness()) from None
-        if disc.flavour != "px4":
-            raise NotReady(f"the autopilot on {url} is {disc.flavour}, not PX4", Px4Readiness())
-        w = _Px4Watch(t0, clock, (disc.sysid, disc.compid), log)
-        w.r.heartbeat_s = w.now()
-        link.on_message = w.feed
-        for name, value in (params or {}).items():
-            try:
-                echoed = link.param_set(name, float(value), timeout_s=3.0)
-            except L.LinkError as exc:
-                raise NotReady(f"PX4 on {url}: setting {name} = {value:g} failed ({exc})", w.r) from None
-            w.r.params[name] = echoed
-            log(f"set {name} = {echoed:g}")
-        asked = ((MSG_GPS_RAW_INT, 2.0), (MSG_SYS_STATUS, 2.0), (MSG_ESTIMATOR_STATUS, 2.0))
-        for mid, hz in asked:
-            try:
-                link.set_message_interval(mid, hz, timeout_s=1.5)
-            except L.LinkTimeout:
-                log(f"warning: no ACK for SET_MESSAGE_INTERVAL {mid}")
-        deadline = t0 + timeout_s
-        last_hb = clock()
-        while not w.done():
-            now = clock()
-            if now >= deadline:
-                r = w.r
-                why = r.last_failure_text()
-                raise NotReady(f"PX4 on {url} not ready to arm within {timeout_s:g} s: waiting for "
-                               f"{', '.join(r.missing())}" + (f" (last: {why})" if why else ""), r)
-            if now - last_hb >= 1.0:
-                link.send_heartbeat()
-                last_hb = now
-            time.sleep(0.05)
-            for m in link.poll():
-                w.feed(m)
-        w.r.ready_s = w.now()
-        if restore_intervals:
-            for mid, _ in asked:
-                try:
-                    link.set_message_interval(mid, None, timeout_s=1.0)
-                except L.LinkTimeout:
-                    log(f"warning: no ACK for SET_MESSAGE_INTERVAL {mid} (default)")
-        return w.r
-    finally:
-        link.close()
+    """Listen on ``url`` until the PX4 autopilot there can arm (see the module docstring);
+    :class:`NotReady` after ``timeout_s``. ``params`` (name -> value) are set first (the
+    estimator takes its noise parameters while it runs). Asks for GPS_RAW_INT, SYS_STATUS,
+    ESTIMATOR_STATUS at 2 Hz (``_wait_ready``)."""
+    asked = ((MSG_GPS_RAW_INT, 2.0), (MSG_SYS_STATUS, 2.0), (MSG_ESTIMATOR_STATUS, 2.0))
+    return _wait_ready(url, "PX4", "px4", _Px4Watch, Px4Readiness, asked, timeout_s, params=params, log=log,
+                       clock=clock, heartbeat_timeout_s=heartbeat_timeout_s, restore_intervals=restore_intervals,
+                       failure_text=Px4Readiness.last_failure_text)

@@ -1,5 +1,5 @@
 """PX4-style cascade, a baseline of `offboard compare`, built from the pure pieces of
-``offboard.control.px4`` (structure and default gains from PX4-Autopilot v1.14, see that
+``offboard.control.px4_loops`` (structure and default gains from PX4-Autopilot v1.14, see that
 module; position and velocity: src/modules/mc_pos_control/PositionControl/PositionControl.cpp
 and MulticopterPositionControl.cpp; attitude: src/modules/mc_att_control/AttitudeControl/
 AttitudeControl.cpp; rates: src/lib/rate_control/rate_control.cpp):
@@ -42,7 +42,7 @@ import math
 import numpy as np
 
 from offboard.core.allocation import ThrustCurve, allocation_matrix
-from offboard.control import px4
+from offboard.control import px4_loops as px4
 from offboard.core.geometry import q_conj, q_mul, q_to_rot
 from offboard.core.params import Config
 from offboard.core.types import ControlOutput, Limits, Reference, VehicleState

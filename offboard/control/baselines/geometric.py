@@ -50,7 +50,7 @@ import numpy as np
 
 from offboard.core.allocation import ThrustCurve, allocation_matrix
 from offboard.control.cascade import DesiredRateFilter
-from offboard.control.px4 import torque_max_nm
+from offboard.control.px4_loops import torque_max_nm
 from offboard.core.params import Config
 from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 

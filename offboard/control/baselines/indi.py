@@ -1,5 +1,5 @@
 """Incremental nonlinear dynamic inversion (INDI) with differential-flatness feed-forward: a
-baseline of compare, with the interface of ``offboard.control.geometric.GeometricSE3``. Pure,
+baseline of compare, with the interface of ``offboard.control.baselines.geometric.GeometricSE3``. Pure,
 Python floats in the step; no I/O, no clock (time comes in as ``dt_s``).
 
 References:
@@ -91,8 +91,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from offboard.control.geometric import quat_to_rot, rot_to_quat, setup_thrust_vector_tracker
-from offboard.control.px4 import torque_max_nm
+from offboard.control.baselines.geometric import quat_to_rot, rot_to_quat, setup_thrust_vector_tracker
+from offboard.control.px4_loops import torque_max_nm
 from offboard.core.allocation import Mixer, allocation_matrix
 from offboard.core.params import Config
 from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
