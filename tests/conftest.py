@@ -179,6 +179,16 @@ def mav_client():
         c.close()
 
 
+def vehicle_state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0),
+                  t: float = 0.0):
+    """A VehicleState from plain tuples (NED position and velocity, FRD rates, q w, x, y, z)."""
+    import numpy as np
+
+    from offboard.core.types import VehicleState
+
+    return VehicleState(t, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(w, float))
+
+
 def finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 

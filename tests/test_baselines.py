@@ -14,10 +14,10 @@ from offboard.control.baselines.euler_ftsmc import (EulerFTSMC, body_from_euler,
 from offboard.control.baselines.geometric import GeometricSE3, lee_torque, quat_to_rot, rot_to_quat
 from offboard.control.baselines.px4_cascade import PX4Cascade
 from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
-from offboard.core.types import Reference, VehicleState
+from offboard.core.types import Reference
 from sim_bridge.closed_loop import attitude_reference, run_closed_loop
 
-from conftest import REPO
+from conftest import REPO, vehicle_state
 
 BASELINES = [EulerFTSMC, PX4Cascade, GeometricSE3]
 NOMINAL = ["sim.param_variation.enabled=false"]
@@ -27,8 +27,7 @@ def _cfg(*sets):
     return load_config(REPO / "config" / "default.yaml", [*NOMINAL, *sets])
 
 
-def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
-    return VehicleState(0.0, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(w, float))
+_state = vehicle_state
 
 
 def _hover_ref(p=(0.0, 0.0, -5.0)):

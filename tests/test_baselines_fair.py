@@ -19,10 +19,10 @@ from offboard.control.baselines.geometric import GeometricIntegral, GeometricSE3
 from offboard.control.baselines.px4_cascade import PX4Cascade
 from offboard.core.geometry import q_from_euler_rpy, q_mul, q_to_rot
 from offboard.flight.outputs import command_of, torque_authority_nm, world_yaw_rate
-from offboard.core.types import ControlOutput, Reference, VehicleState
+from offboard.core.types import ControlOutput, Reference
 from sim_bridge.closed_loop import run_closed_loop
 
-from conftest import REPO
+from conftest import REPO, vehicle_state
 
 NOMINAL = ["sim.param_variation.enabled=false"]
 
@@ -31,8 +31,7 @@ def _cfg(*sets, base="default.yaml"):
     return load_config(REPO / "config" / base, [*NOMINAL, *sets])
 
 
-def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
-    return VehicleState(0.0, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(w, float))
+_state = vehicle_state
 
 
 # --- Euler FTSMC: the desired-angle filter ramps its input ---------------------------------------

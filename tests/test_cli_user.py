@@ -379,3 +379,16 @@ def test_monte_carlo_counts_every_miss_as_a_failure_with_its_reason():
     assert "| 0% | 1 |" in table and ("settled RMSE > 1e-09 m" in table or "no settled RMSE" in table
                                       or any(k in table for k in s["failure_reasons"]))
     assert not math.isnan(s["runs"])
+
+
+@pytest.mark.parametrize("preset", ["config/default.yaml", "config/px4-sih.yaml", "config/ardupilot-sitl.yaml"])
+def test_demo_loads_its_preset_once(preset):
+    """The demo's note reads the preset's own rate from the YAML tree, and the real-time
+    priority is a typed replace: both equal what a second full load gave."""
+    from offboard.cli.flight_run import load_flight, preset_rate_hz, with_realtime_priority
+
+    sets = ["controller.output=attitude", "controller.rate_hz=100"]
+    assert preset_rate_hz(preset) == load_flight(preset, []).base.controller.rate_hz
+    assert with_realtime_priority(load_flight(preset, sets), 20) == load_flight(
+        preset, sets + ["controller.realtime_priority=20"])
+    assert with_realtime_priority(load_flight(preset, sets), 20) != load_flight(preset, sets)

@@ -8,6 +8,8 @@ on every recorded column, not a tolerance.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -199,3 +201,18 @@ def test_compare_rows_fast_equal_reference(scenario):
     fast, ref = cmp.run_task(task), cmp.run_task(dataclasses.replace(task, reference=True))
     assert _without_wall(fast) == _without_wall(ref)
     assert fast["pos_rmse_settled_m"] > 0.0 and len(fast["trace"]["e_pos_m"]) > 10
+
+
+def test_fused_py_is_what_its_generator_writes(tmp_path):
+    """sim_bridge/fused.py is generated from one stage template (tools/gen_fused.py); the file
+    checked in is its output, so the four stages cannot drift apart by hand."""
+    p = subprocess.run([sys.executable, str(REPO / "tools" / "gen_fused.py"), "--check"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    sys.path.insert(0, str(REPO / "tools"))
+    try:
+        import gen_fused
+    finally:
+        sys.path.pop(0)
+    assert gen_fused.source() == (REPO / "sim_bridge" / "fused.py").read_text()
+    assert gen_fused.source().count("    # k") == 8  # four stages, two steps

@@ -176,3 +176,54 @@ def test_missing_vehicle_one_line_exit_2():
     line = _one_line_exit_2(*_run(_offboard("fly", "--url", f"udpin://127.0.0.1:{port}", "--config", CONFIG,
                                             "--set", "link.heartbeat_timeout_s=1"), timeout=20))
     assert "no autopilot HEARTBEAT" in line and time.monotonic() - t0 < 10.0
+
+
+MINIMAL_CONTROLLER = '''
+import numpy as np
+from offboard import ControlOutput, ThrustCurve
+
+
+class HoverP:
+    """Only the flight's members: name, reset, update (a thrust-vector P-D and an attitude P)."""
+
+    name = "hover_p"
+
+    def __init__(self, cfg):
+        self.m, self.g = cfg.vehicle.mass_kg, cfg.gravity_m_s2
+        self.curve = ThrustCurve.for_vehicle(cfg.vehicle, cfg.gravity_m_s2)  # thrust [N] -> throttle
+
+    def reset(self):
+        pass
+
+    def update(self, state, ref, dt_s, *, hold=False):
+        e_p, e_v = state.pos_ned_m - ref.pos_ned_m, state.vel_ned_m_s - ref.vel_ned_m_s
+        f = self.m * (ref.acc_ned_m_s2 - 4.0 * e_p - 3.0 * e_v - np.array([0.0, 0.0, self.g]))
+        w, x, y, z = state.q_wxyz
+        body_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        thrust = float(max(-f @ body_z, 0.0))
+        b3 = -f / np.linalg.norm(f)
+        tilt_body = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)],
+                              [2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
+                              [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]]) @ b3
+        rate = 6.0 * np.array([-tilt_body[1], tilt_body[0], 0.0])  # tilt the body z onto b3
+        return ControlOutput(True, thrust, self.curve.to_norm(thrust), np.zeros(3), rate,
+                             np.array([1.0, 0.0, 0.0, 0.0]), e_pos_ned_m=e_p, e_vel_ned_m_s=e_v)
+'''
+
+
+@pytest.mark.network
+def test_fly_a_controller_of_ones_own_package(vehicle):
+    """``fly --controller mypkg.mod:HoverP`` from the folder that holds mypkg: a class outside
+    the package that has only the members a flight calls, flown from the ground to a landing."""
+    port, info, tmp = vehicle
+    (tmp / "mypkg").mkdir()
+    (tmp / "mypkg" / "__init__.py").write_text("")
+    (tmp / "mypkg" / "mod.py").write_text(MINIMAL_CONTROLLER)
+    p = subprocess.run(_offboard("fly", "--url", f"udpin://127.0.0.1:{port}", "--config", CONFIG, *SHORT,
+                                 "--controller", "mypkg.mod:HoverP", "--duration", "4", "--json",
+                                 "--out", str(tmp / "fly")),
+                       capture_output=True, text=True, cwd=tmp, timeout=90)
+    assert p.returncode == 0, p.stderr[-3000:]
+    fig = json.loads(p.stdout)
+    assert fig["controller"] == "mypkg.mod:HoverP" and fig["exit_reason"] == "landed" and fig["accepted"]
+    assert fig["pos_rmse_settled_m"] < 0.2

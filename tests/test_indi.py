@@ -12,11 +12,11 @@ from scipy import integrate, signal
 from offboard.config import load_config
 from offboard.control.baselines.indi import Butterworth2, IndiFlatness, MotorModel, butterworth2_coefficients
 from offboard.core.trajectory import make_trajectory
-from offboard.core.types import Reference, VehicleState
+from offboard.core.types import Reference
 from offboard.lab import compare as cmp
 from sim_bridge.closed_loop import run_closed_loop
 
-from conftest import REPO
+from conftest import REPO, vehicle_state
 
 NOMINAL = ["sim.param_variation.enabled=false"]
 
@@ -25,8 +25,7 @@ def _cfg(*sets):
     return load_config(REPO / "config" / "default.yaml", [*NOMINAL, *sets])
 
 
-def _state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0)):
-    return VehicleState(0.0, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(w, float))
+_state = vehicle_state
 
 
 # --- the filter and the actuator model ----------------------------------------------------------

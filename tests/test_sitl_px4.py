@@ -177,7 +177,8 @@ def test_compare_on_px4_flies_each_row_on_its_own_sitl(tmp_path):
     require_sitl_binary("px4")
     out = tmp_path / "cmp"
     p = subprocess.run([sys.executable, "-m", "offboard", "compare", "--autopilot", "px4-sitl", "--controllers",
-                        "abc_aftsmc,px4_cascade,autopilot", "--duration", "12", "--json", "--out", str(out)],
+                        "abc_aftsmc,px4_cascade,autopilot", "--only", "paper", "--duration", "12", "--json",
+                        "--out", str(out)],
                        capture_output=True, text=True, cwd=REPO, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout)
@@ -196,6 +197,7 @@ def test_compare_on_px4_flies_each_row_on_its_own_sitl(tmp_path):
 
 def test_compare_on_firmware_refuses_what_it_cannot_do(tmp_path):
     for argv, message in ((["--controllers", "nope"], "--controllers: unknown nope"),
+                          (["--only", "offset_1m"], "--only offset_1m: on the firmware each row flies the demo's"),
                           (["--monte-carlo", "3"], "--monte-carlo: not with --autopilot"),
                           (["--physics", "bundled"], "--physics bundled: only with --autopilot ardupilot-sitl")):
         p = subprocess.run([sys.executable, "-m", "offboard", "compare", "--autopilot", "px4-sitl", *argv,

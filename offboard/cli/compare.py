@@ -114,7 +114,10 @@ def _compare_on_firmware(args) -> int:
     if bad or not rows:
         raise UsageError(f"--controllers: unknown {', '.join(bad) or '(empty)'} (known: {', '.join(CONTROLLERS)}, "
                          f"{FW.AUTOPILOT_ROW} for the firmware's own position control)")
-    not_here = [k for k, v in (("--monte-carlo", args.monte_carlo is not None), ("--only", args.only),
+    if args.only and args.only.strip() != "paper":
+        raise UsageError(f"--only {args.only}: on the firmware each row flies the demo's flight, the paper "
+                         f"trajectory from the ground (--only paper); the other scenarios change the plant")
+    not_here = [k for k, v in (("--monte-carlo", args.monte_carlo is not None),
                                ("--vehicles", args.vehicles), ("--preset", args.presets), ("--untuned", args.untuned),
                                ("--jobs", args.jobs is not None)) if v]
     if not_here:

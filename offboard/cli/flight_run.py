@@ -42,6 +42,24 @@ def load_flight(config: str, overrides: list[str], law: Optional[str] = None):
     return replace(fcfg, base=choose_controller(fcfg.base, law, config))
 
 
+def with_realtime_priority(fcfg, priority: int):
+    """``fcfg`` with ``controller.realtime_priority`` set (a typed field the gain rule does not
+    read; ``priority`` already checked by ``realtime_priorities``)."""
+    from dataclasses import replace
+
+    ctrl = replace(fcfg.base.controller, realtime_priority=int(priority))
+    return replace(fcfg, base=replace(fcfg.base, controller=ctrl))
+
+
+def preset_rate_hz(config: str) -> float:
+    """The ``controller.rate_hz`` the preset itself gives (its file and those it extends, no
+    ``--set``), read from the YAML tree without building a second config."""
+    from offboard.config import load_tree
+    from offboard.core.params import ControllerConfig
+
+    return float((load_tree(resolve_config(config)).get("controller") or {}).get("rate_hz", ControllerConfig.rate_hz))
+
+
 class Interrupt:
     """SIGINT sets a flag the loop reads once per cycle (the mission then commands
     Hold/Land before exiting); a second SIGINT while that is going on changes nothing there

@@ -16,9 +16,9 @@ import sys
 from pathlib import Path
 
 from offboard.cli.common import EXIT_FAILED, UsageError, add_config_args, add_controller_arg, out_dir, resolve_config
-from offboard.cli.flight_run import (add_realtime_arg, check_bus, load_flight, realtime_priorities, run_flight,
-                                     start_vehicle, stderr_log, stop_vehicle, usage_error, vehicle_command,
-                                     zenoh_overrides)
+from offboard.cli.flight_run import (add_realtime_arg, check_bus, load_flight, preset_rate_hz, realtime_priorities,
+                                     run_flight, start_vehicle, stderr_log, stop_vehicle, usage_error, vehicle_command,
+                                     with_realtime_priority, zenoh_overrides)
 from offboard.flight.procs import free_udp_port
 
 
@@ -95,7 +95,7 @@ def cmd_demo(args) -> int:
     fcfg = load_flight(args.config, overrides, args.controller)
     vehicle_sets = demo_vehicle_sets(args.overrides, stderr_log(args.json))
     if not any(o.split("=", 1)[0].strip() == "controller.rate_hz" for o in args.overrides):
-        preset_hz = load_flight(args.config, []).base.controller.rate_hz
+        preset_hz = preset_rate_hz(args.config)
         if preset_hz != fcfg.base.controller.rate_hz:
             stderr_log(args.json)(f"note: the demo flies --output {args.output} at {fcfg.base.controller.rate_hz:g} Hz, "
                             f"not the preset's controller.rate_hz {preset_hz:g} Hz (--set controller.rate_hz=HZ "
@@ -103,7 +103,7 @@ def cmd_demo(args) -> int:
     check_bus(fcfg, args.backend)
     ctrl_prio, veh_prio = realtime_priorities(args.realtime, stderr_log(args.json))
     if ctrl_prio:
-        fcfg = load_flight(args.config, overrides + [f"controller.realtime_priority={ctrl_prio}"], args.controller)
+        fcfg = with_realtime_priority(fcfg, ctrl_prio)
     port = free_udp_port()
     cmd = vehicle_command(port, args.autopilot, str(resolve_config(args.config)), out,
                           extra=vehicle_sets + (("--zenoh", args.zenoh) if args.zenoh else ())  # its ground truth on the bus

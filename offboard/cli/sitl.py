@@ -40,14 +40,14 @@ PX4_SITL_DEMO_RATE_HZ = {"rates": 100.0, "attitude": 100.0, "position": 100.0, "
 def _flight_setup(config: str, overrides: list, args):
     """The flight config of a SITL demo (the controller's real-time priority in it when it gets
     one), the log, the priority for the firmware's process and the output folder."""
-    from offboard.cli.flight_run import check_bus, load_flight, realtime_priorities, stderr_log
+    from offboard.cli.flight_run import check_bus, load_flight, realtime_priorities, stderr_log, with_realtime_priority
 
     fcfg = load_flight(config, overrides, args.controller)
     check_bus(fcfg, args.backend)
     log = stderr_log(args.json)
     ctrl_prio, veh_prio = realtime_priorities(args.realtime, log)
     if ctrl_prio:
-        fcfg = load_flight(config, overrides + [f"controller.realtime_priority={ctrl_prio}"], args.controller)
+        fcfg = with_realtime_priority(fcfg, ctrl_prio)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     return fcfg, log, veh_prio, out
@@ -55,9 +55,8 @@ def _flight_setup(config: str, overrides: list, args):
 
 def cmd_demo_sitl(args) -> int:
     from offboard.lab import sitl as S
-    from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.flight_run import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
-    from offboard.lab.sitl_ready import DEFAULT_TIMEOUT_S, NotReady, wait_ardupilot_ready
+    from offboard.cli.flight_run import usage_error as _usage, zenoh_overrides
+    from offboard.lab.sitl_ready import DEFAULT_TIMEOUT_S, wait_ardupilot_ready
 
     if args.backend != "pymavlink":
         raise _usage("--autopilot ardupilot-sitl: --backend pymavlink only (MAVSDK's flight modes are PX4's)")
@@ -96,45 +95,22 @@ def cmd_demo_sitl(args) -> int:
                                          "COMPASS_DEC of the SITL's home, for EKF3's first yaw alignment"))
         sitl_cfg = S.ArduPilotSitlConfig(found.path, speedup=speedup, extra_defaults=(home_parm,))
     sitl = S.ArduPilotSitl(sitl_cfg)
-    try:
-        try:
-            proc = sitl.start(on_instance=None if physics is None else physics.start)
-        except S.SitlError as exc:
-            print(f"offboard: error: {exc}", file=sys.stderr)
-            return EXIT_FAILED
-        log(f"ArduPilot SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
-            f"MAVLink to {proc.url}, folder {proc.folder}")
-        if veh_prio:  # as the bundled vehicle: the autopilot below the controller, above the rest
-            from offboard.flight.rt import set_process_fifo
 
-            ok = set_process_fifo(proc.pid, veh_prio)
-            log(f"SITL at SCHED_FIFO {veh_prio}" if ok else "note: the SITL keeps normal scheduling (not permitted)")
+    def ready(proc):
         log(f"waiting up to {timeout_s:g} s until it can arm in GUIDED (GPS fix, EKF using GPS, pre-arm checks)")
-        try:
-            ready = wait_ardupilot_ready(proc.url, timeout_s, log=log)
-        except NotReady as exc:
-            print(f"offboard: error: {exc}", file=sys.stderr)
-            return EXIT_FAILED
-        log(f"ready to arm after {ready.ready_s:.1f} s (GPS fix at {ready.gps_fix_s:.1f} s, "
-            f"EKF origin at {_s(ready.ekf_origin_text_s)}, EKF using GPS at {_s(ready.using_gps_text_s)})")
-        extra = {"autopilot": "ardupilot-sitl",
-                 "sitl": {**proc.as_dict(), "log_dir": str(out / "sitl"), "readiness": ready.as_dict()}}
-        title = f"(demo, ardupilot-sitl{', bundled physics' if physics else ''}, {args.output})"
-        return _run_flight(fcfg, proc.url, args.duration, str(out), args.json, title, extra=extra,
-                           post=None if physics is None else (lambda res, fig: physics.report(res, fig, fcfg.base)))
+        r = wait_ardupilot_ready(proc.url, timeout_s, log=log)
+        log(f"ready to arm after {r.ready_s:.1f} s (GPS fix at {r.gps_fix_s:.1f} s, "
+            f"EKF origin at {_s(r.ekf_origin_text_s)}, EKF using GPS at {_s(r.using_gps_text_s)})")
+        return r
+
+    title = f"(demo, ardupilot-sitl{', bundled physics' if physics else ''}, {args.output})"
+    try:
+        return _fly_on_sitl(sitl, "ArduPilot", found, ready, fcfg, args, out, log, "ardupilot-sitl", title,
+                            veh_prio=veh_prio, on_instance=None if physics is None else physics.start,
+                            post=None if physics is None else (lambda res, fig: physics.report(res, fig, fcfg.base)))
     finally:
         if physics is not None:
             physics.stop()
-        sitl.stop()
-        proc = sitl.process  # also when it failed to start: its console log says why
-        if proc is not None:
-            try:
-                dst = proc.copy_to(out / "sitl")
-                log(f"SITL stopped (exit {proc.exit_code}); its folder copied to {dst}")
-            except OSError as exc:
-                print(f"offboard: warning: could not copy the SITL folder {proc.folder}: {exc}", file=sys.stderr)
-            else:
-                proc.remove_folder()
 
 
 BUNDLED_CONFIG = "config/ardupilot-json.yaml"
@@ -231,9 +207,8 @@ class BundledPhysics:
 
 def cmd_demo_px4_sitl(args) -> int:
     from offboard.lab import sitl as S
-    from offboard.cli.common import EXIT_FAILED
-    from offboard.cli.flight_run import run_flight as _run_flight, usage_error as _usage, zenoh_overrides
-    from offboard.lab.sitl_ready import PX4_RIG_PARAMS, PX4_TIMEOUT_S, NotReady, wait_px4_ready
+    from offboard.cli.flight_run import usage_error as _usage, zenoh_overrides
+    from offboard.lab.sitl_ready import PX4_RIG_PARAMS, PX4_TIMEOUT_S, wait_px4_ready
 
     if args.output not in PX4_SITL_DEMO_RATE_HZ:
         raise _usage(f"--autopilot px4-sitl: --output {args.output} is not offered")
@@ -250,35 +225,61 @@ def cmd_demo_px4_sitl(args) -> int:
     overrides += args.overrides + zenoh_overrides(args.zenoh)
     fcfg, log, _, out = _flight_setup(config, overrides, args)
     sitl = S.Px4Sitl(S.Px4SitlConfig(found.path))
-    try:
-        try:
-            proc = sitl.start()
-        except S.SitlError as exc:
-            print(f"offboard: error: {exc}", file=sys.stderr)
-            return EXIT_FAILED
-        log(f"PX4 SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
-            f"MAVLink to {proc.url}, folder {proc.folder}")
+
+    def ready(proc):
         rig = ", ".join(f"{k} {v:g}" for k, v in PX4_RIG_PARAMS.items())
         log(f"setting the rig's estimator tuning for SIH's sensor noise ({rig}); waiting up to "
             f"{PX4_TIMEOUT_S:g} s until it can arm (estimator position, pre-arm checks, STANDBY)")
+        r = wait_px4_ready(proc.url, PX4_TIMEOUT_S, params=PX4_RIG_PARAMS, log=log)
+        log(f"ready to arm after {r.ready_s:.1f} s (estimator position at {_s(r.estimator_s)}, "
+            f"pre-arm checks at {_s(r.prearm_s)})")
+        return r
+
+    return _fly_on_sitl(sitl, "PX4", found, ready, fcfg, args, out, log, "px4-sitl",
+                        f"(demo, px4-sitl, {args.output})", backend=args.backend)
+
+
+def _fly_on_sitl(sitl, name: str, found, ready, fcfg, args, out: Path, log, autopilot: str, title: str, *,
+                 veh_prio: int = 0, on_instance=None, post=None, backend: str = "pymavlink") -> int:
+    """The one demo flow of both firmwares: start ``sitl`` (``on_instance``: called with its
+    instance before it boots), give it ``veh_prio`` (SCHED_FIFO, below the controller), wait
+    until it can arm (``ready(proc)``, the firmware's readiness wait), fly, stop it and copy its
+    folder to ``OUT/sitl``; the flight's exit code (a SITL that does not start or get ready:
+    one line, exit 1)."""
+    from offboard.cli.common import EXIT_FAILED
+    from offboard.cli.flight_run import run_flight
+    from offboard.lab import sitl as S
+    from offboard.lab.sitl_ready import NotReady
+
+    try:
         try:
-            ready = wait_px4_ready(proc.url, PX4_TIMEOUT_S, params=PX4_RIG_PARAMS, log=log)
+            proc = sitl.start() if on_instance is None else sitl.start(on_instance=on_instance)
+        except S.SitlError as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        log(f"{name} SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
+            f"MAVLink to {proc.url}, folder {proc.folder}")
+        if veh_prio:  # as the bundled vehicle: the autopilot below the controller, above the rest
+            from offboard.flight.rt import set_process_fifo
+
+            ok = set_process_fifo(proc.pid, veh_prio)
+            log(f"SITL at SCHED_FIFO {veh_prio}" if ok else "note: the SITL keeps normal scheduling (not permitted)")
+        try:
+            readiness = ready(proc)
         except NotReady as exc:
             print(f"offboard: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
-        log(f"ready to arm after {ready.ready_s:.1f} s (estimator position at {_s(ready.estimator_s)}, "
-            f"pre-arm checks at {_s(ready.prearm_s)})")
-        extra = {"autopilot": "px4-sitl",
-                 "sitl": {**proc.as_dict(), "log_dir": str(out / "sitl"), "readiness": ready.as_dict()}}
-        return _run_flight(fcfg, proc.url, args.duration, str(out), args.json,
-                           f"(demo, px4-sitl, {args.output})", extra=extra, backend=args.backend)
+        extra = {"autopilot": autopilot,
+                 "sitl": {**proc.as_dict(), "log_dir": str(out / "sitl"), "readiness": readiness.as_dict()}}
+        return run_flight(fcfg, proc.url, args.duration, str(out), args.json, title, extra=extra, backend=backend,
+                          post=post)
     finally:
         sitl.stop()
-        proc = sitl.process
+        proc = sitl.process  # also when it failed to start: its console log says why
         if proc is not None:
             try:
                 dst = proc.copy_to(out / "sitl")
-                log(f"SITL stopped (exit {proc.exit_code}); its folder (px4.log, log/ with the ulog) copied to {dst}")
+                log(f"SITL stopped (exit {proc.exit_code}); its folder copied to {dst}")
             except OSError as exc:
                 print(f"offboard: warning: could not copy the SITL folder {proc.folder}: {exc}", file=sys.stderr)
             else:
