@@ -8,19 +8,24 @@ controller:
   rate_hz: 100                     # SET_ATTITUDE_TARGET at 100 Hz; ArduCopter's loop runs at 400 Hz
 
 position:
-  m: [1.2, 1.2, 1.0]               # stiffer across: SITL's rotors have momentum drag proportional to
-                                   #   airspeed (SIM_Frame mdrag_coef 0.2, about 0.25 m/s^2 per m/s on
-                                   #   this vehicle), which the constant bias (D11) cannot cancel;
-                                   #   the x500 preset's 0.8 left 53 mm against 26 mm with 1.2
-  n_hat0: [1.5, 1.5, 2.0]          # these, and the attitude keys below, kept as flown against the real
-  stiffness: [1.0, 1.0, 1.0]       #   firmware (docs/vehicles.md: the rule now also sets them, D19-D21;
-  bias_gamma: [1.0, 1.0, 1.5]      #   this preset was not flown again with the rule's values)
+  # Across, the outer poles at w_p = 4 rad/s from one bandwidth (m = 0.75 w_p, n_hat0 = w_p,
+  # stiffness 0.25 w_p^2, bias_gamma 0.625 w_p^2: poles -0.45 w_p and (-0.65 +- 0.78j) w_p), the
+  # bandwidth the geometric PID row derives for this vehicle; vertically the gain rule's (w_p
+  # 2.5). Flown on this SITL (`offboard demo --autopilot ardupilot-sitl`, one flight each):
+  # 7.3 mm settled, against 15.5 mm with the rule's values across (w_p 2) and 27.5 mm with m
+  # [1.2, 1.2, 1.0], n_hat0 [1.5, 1.5, 2.0], stiffness 1, bias_gamma [1.0, 1.0, 1.5] (the geometric
+  # PID row: 10.9 mm, `offboard compare --autopilot ardupilot-sitl`). EKF3's estimate on this
+  # SITL is smooth enough for it; on a vehicle with noisier telemetry, start from `offboard gains`.
+  m: [3.0, 3.0, 1.88]
+  n_hat0: [4.0, 4.0, 2.5]
+  stiffness: [4.0, 4.0, 1.56]
+  bias_gamma: [10.0, 10.0, 3.91]
   approach_speed_m_s: null
   disturbance_observer: false
 
 attitude:
-  mu1: 3.0                         # kept as flown (see position)
-  phi: 0.1                         # kept as flown (see position)
+  mu1: 3.0                         # kept as flown against the real firmware (the gain rule now also
+  phi: 0.1                         #   sets these, D19; not flown again with its values)
   dead_zone: 0.02
   rate_ff: filter
   desaturation: none               # as flown against the real firmware (D23 off)
