@@ -132,7 +132,7 @@ def make_controller(law: str, cfg: Config, *, where: str = "controller.law",
     except Exception as exc:  # noqa: BLE001 - the user's constructor: its error, in one line
         raise ControllerError(f"{where}: {law} could not be built from the config: "
                               f"{type(exc).__name__}: {exc}") from None
-    missing = [m for m in missing_members(ctrl) if m.split(" ")[0].rstrip("()") in members]
+    missing = missing_members(ctrl, members)
     if missing:
         raise ControllerError(f"{where}: {law} is not a controller: it lacks {', '.join(missing)} "
                               f"(offboard.control.base.Controller)")

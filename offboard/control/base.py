@@ -38,11 +38,11 @@ class Controller(Protocol):
                         dt_s: float) -> ControlOutput: ...
 
 
-def missing_members(obj) -> list[str]:
-    """The members of ``Controller`` that ``obj`` lacks (a name that is not a string, a method
-    that is not callable); empty when it is a controller."""
+def missing_members(obj, members: tuple[str, ...] = MEMBERS) -> list[str]:
+    """Those of ``members`` (of ``Controller``) that ``obj`` lacks (a name that is not a
+    string, a method that is not callable); empty when it has them all."""
     missing = []
-    for member in MEMBERS:
+    for member in members:
         value = getattr(obj, member, None)
         if member == "name":
             if not isinstance(value, str) or not value:
