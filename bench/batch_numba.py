@@ -24,8 +24,8 @@ except ImportError:
     sys.exit("bench/batch_numba.py: needs numba (pip install numba)")
 
 from offboard.config import load_config
-from sim_bridge.batch import BatchPlant
-from sim_bridge.closed_loop import initial_x, make_plant
+from sim_bridge.physics.batch import BatchPlant
+from sim_bridge.physics.plant import initial_x, make_plant
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -56,8 +56,8 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config(ROOT / "config" / "default.yaml")
     data = inputs(cfg, args.calls)
-    rows = [("abc_aftsmc (filter D12)", Cascade(cfg)),
-            ("abc_aftsmc (flat D12)", Cascade(load_config(ROOT / "config" / "default.yaml", ["attitude.rate_ff=flat"]))),
+    rows = [("abc_aftsmc (filter D12)", Cascade.from_config(cfg)),
+            ("abc_aftsmc (flat D12)", Cascade.from_config(load_config(ROOT / "config" / "default.yaml", ["attitude.rate_ff=flat"]))),
             ("euler_ftsmc", EulerFTSMC(cfg)),
             ("px4_cascade", PX4Cascade(cfg)),
             ("geometric (Lee, filter)", GeometricSE3(cfg))]

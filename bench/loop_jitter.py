@@ -29,7 +29,7 @@ import numpy as np
 def sleep_probe(rate_hz: float, seconds: float, priority: int) -> dict:
     """A bare sleep loop on absolute deadlines: lateness p99/max and the ticks it would have
     missed (late by a period or more), at the loop's scheduling policy."""
-    from offboard.flight.rt import realtime
+    from offboard.process.rt import realtime
 
     period = 1.0 / rate_hz
     late = []
@@ -48,7 +48,7 @@ def sleep_probe(rate_hz: float, seconds: float, priority: int) -> dict:
 def host_gaps(seconds: float, priority: int) -> dict:
     """A thread that only reads the clock: every gap is time the thread did not run although
     nothing in this machine's scheduler stopped it (at SCHED_FIFO, only the hypervisor can)."""
-    from offboard.flight.rt import realtime
+    from offboard.process.rt import realtime
 
     gaps = []
     with realtime(priority, "--realtime"):

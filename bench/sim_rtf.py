@@ -34,8 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from offboard.config import load_config
-from sim_bridge.batch import BatchPlant
-from sim_bridge.closed_loop import initial_x, make_plant, run_closed_loop
+from sim_bridge.physics.batch import BatchPlant
+from sim_bridge.physics.closed_loop import run_closed_loop
+from sim_bridge.physics.plant import initial_x, make_plant
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT = str(ROOT / "config" / "default.yaml")
@@ -125,7 +126,7 @@ def closed_loop_on_two(flights: int, duration_s: float, reference: bool) -> floa
 
 
 def _closed_loop_batch_task(flights: int, duration_s: float) -> None:
-    from sim_bridge.closed_loop import run_closed_loop_batch
+    from sim_bridge.physics.closed_loop import run_closed_loop_batch
 
     cfgs = [load_config(DEFAULT, [f"sim.plant_mass_scale={1.0 + 0.1 * (j % 5 - 2) / 2:.3f}"]) for j in range(flights)]
     run_closed_loop_batch(cfgs, None, duration_s)
@@ -133,7 +134,7 @@ def _closed_loop_batch_task(flights: int, duration_s: float) -> None:
 
 def batch_sizes(sizes: list[int], duration_s: float) -> None:
     """Batched closed loops against the same flights one by one, in this process."""
-    from sim_bridge.closed_loop import run_closed_loop_batch
+    from sim_bridge.physics.closed_loop import run_closed_loop_batch
 
     print(f"closed loop default.yaml, {duration_s:g} s flights, batched against one by one, one process")
     for n in sizes:

@@ -3,7 +3,7 @@
 # `rates` output (what PX4 users fly) their manifold asks for an attitude bandwidth of about
 # 38 rad/s, three times a PX4-tuned rate loop's: the bundled vehicle oscillated by +-13 deg.
 # The default preset's gamma1/gamma2/mu1 (bandwidth 7.7 rad/s) fly it at 1.1 mm in the demo
-# (rates) and 0.17 mm in `simulate` (Table 3's: 0.27 mm); tests/test_config.py checks this.
+# (rates) and 0.17 mm in `simulate` (Table 3's: 0.27 mm); tests/core/test_config.py checks this.
 extends: default.yaml
 vehicle: vehicles/x500.yaml
 

@@ -5,7 +5,7 @@ The public Python API, for flying the controller in one's own loop (docs/archite
     from offboard import Cascade, VehicleState, load_config, make_trajectory
 
     cfg = load_config("config/default.yaml")      # a preset, its vehicle and its gains
-    ctrl = Cascade(cfg)                            # pure: no I/O, no clock
+    ctrl = Cascade.from_config(cfg)                            # pure: no I/O, no clock
     traj = make_trajectory(cfg.trajectory)
     out = ctrl.update(state, traj.sample(t_s), dt_s)   # -> ControlOutput (thrust, torque, q_d, rates)
     rotors = Mixer(cfg.vehicle).allocate(out.thrust_n, out.torque_frd_nm)

@@ -233,13 +233,13 @@ def _after_path(msg: str, path: Path) -> str:
     return msg[len(prefix):] if msg.startswith(prefix) else msg
 
 
-def error_origin(path: Path, origins: dict, msg: str, overrides: typing.Iterable[str] = ()) -> str:
+def error_origin(path: Path, origins: dict, msg: str, overrides: typing.Iterable["Override"] = ()) -> str:
     """Which file an error about ``msg``'s key belongs to: "FILE (via PRESET)" for the file
     that set that key (a vehicle file, a preset further up the ``extends`` chain), "PRESET
     (with --set)" for an override, else ``path``."""
     key = re.sub(r"\[\d+\]", "", msg.split(":", 1)[0].strip())
     if any(key == k or key.startswith(k + ".") or k.startswith(key + ".")
-           for k in (o.split("=", 1)[0].strip() for o in overrides)):
+           for k in (override_key(o) for o in overrides)):
         return f"{path} (with --set)"
     origin = origins.get(key)
     below = {v for k, v in origins.items() if k.startswith(key + ".")}  # a section's own error
@@ -338,10 +338,29 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
-def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
+# An override: a ``--set KEY=VALUE`` string as the user typed it, or a (KEY, value) pair that a
+# command-line flag sets with a typed value (``--output rates`` is ("controller.output", "rates")).
+Override = typing.Union[str, tuple[str, typing.Any]]
+
+
+def override_key(o: Override) -> str:
+    """The dotted key an override sets."""
+    return (o[0] if isinstance(o, tuple) else o.split("=", 1)[0]).strip()
+
+
+def _override(o: Override) -> tuple[list[str], typing.Any, str]:
+    """(key parts, value, the text its errors quote) of an override."""
+    if isinstance(o, tuple):
+        key, value = o
+        return key.split("."), value, f"{key}={value}"
+    parts, value = parse_override(o)
+    return parts, value, o
+
+
+def apply_overrides(data: dict, overrides: typing.Iterable[Override]) -> dict:
     data = copy.deepcopy(data)
-    for text in overrides:
-        parts, value = parse_override(text)
+    for o in overrides:
+        parts, value, text = _override(o)
         node = data
         for p in parts[:-1]:
             child = node.get(p)
@@ -358,7 +377,7 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
 FLIGHT_SECTIONS = ("mission", "safety", "link", "bus")
 
 
-def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Config:
+def load_config(path: str | Path, overrides: typing.Iterable[Override] = ()) -> Config:
     """Load a preset file with ``--set`` overrides into a validated ``Config``. The flight
     sections (``FLIGHT_SECTIONS``) are left to ``load_flight_config``, which checks them."""
     data = load_tree(Path(path))
@@ -367,7 +386,7 @@ def load_config(path: str | Path, overrides: typing.Iterable[str] = ()) -> Confi
     return config_from_tree(Path(path), data, overrides)
 
 
-def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[str] = ()) -> Config:
+def config_from_tree(path: Path, data: dict, overrides: typing.Iterable[Override] = ()) -> Config:
     """The validated ``Config`` of a tree read by :func:`load_tree` from ``path``, after the
     ``--set`` overrides; ConfigError naming the file that holds the bad key (the preset, a
     preset it extends, its vehicle file, or "PRESET (with --set)")."""

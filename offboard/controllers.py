@@ -25,7 +25,8 @@ from offboard.core.params import Config
 OURS = "abc_aftsmc"
 OURS_PUBLISHED = "abc_aftsmc_paper"  # ours too: never the "best baseline"
 
-# name -> (module, class, what it is); built by Class(cfg), the paper row by Cascade(paper_laws(cfg))
+# name -> (module, class, what it is); built by Class.from_config(cfg) where the class has it (ours:
+# Cascade(vehicle, position, attitude, g) beside it), else Class(cfg); the paper row from paper_laws(cfg)
 BUILTIN: dict[str, tuple[str, str, str]] = {
     "abc_aftsmc": ("offboard.control.cascade", "Cascade",
                    "ABC + AFTSMC, the paper's cascade with docs/control.md's corrections (ours)"),
@@ -68,11 +69,12 @@ def paper_laws(cfg: Config) -> Config:
 def _builtin(name: str, cfg: Config):
     module, cls_name, _ = BUILTIN[name]
     cls = getattr(importlib.import_module(module), cls_name)
+    build: Callable = getattr(cls, "from_config", None) or cls
     if name == OURS_PUBLISHED:
-        ctrl = cls(paper_laws(cfg))
+        ctrl = build(paper_laws(cfg))
         ctrl.name = OURS_PUBLISHED
         return ctrl
-    return cls(cfg)
+    return build(cfg)
 
 
 def _import_module(spec: str, where: str):

@@ -10,14 +10,14 @@
 ``--physics-for ardupilot``: no MAVLink face and no emulated autopilot; the plant is the
 physics of ArduPilot's own SITL firmware (``arducopter --model JSON:127.0.0.1``), in lockstep
 over its JSON interface on UDP 127.0.0.1:P (default 9002, +10 per SITL instance):
-``sim_bridge.ardupilot_json``, docs/ardupilot-physics.md. ``--print-parm`` prints the
+``sim_bridge.faces.ardupilot_json``, docs/ardupilot-physics.md. ``--print-parm`` prints the
 ArduCopter parameter file derived for the config's vehicle instead.
 
 ``--firmware`` (ArduPilot only) picks the ArduCopter version emulated: default 4.7.0-dev
 (the SITL in ../shared/sitl); ``4.0.7`` (any 4.0.x) has no GUID_OPTIONS parameter (the
 thrust of SET_ATTITUDE_TARGET is always a climb rate), answers COMMAND_ACK to 0/0, refuses
 SET_MESSAGE_INTERVAL for ATTITUDE_QUATERNION (FAILED) and reports 4.0.7 in AUTOPILOT_VERSION
-(``sim_bridge.ardupilot.Firmware``).
+(``sim_bridge.autopilots.ardupilot.Firmware``).
 
 Once the socket is open it prints one line on stdout::
 
@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Optional
 
 from offboard.config import ConfigError, load_config
-from offboard.flight.loop import QuietGC
+from offboard.process.quiet_gc import QuietGC
 
 WAKE_S = 0.004  # longest the physics waits between catch-up bursts [s of wall time]
 
@@ -72,7 +72,7 @@ def _default_config() -> Path:
 
 
 def _parse_home(text: str):
-    from sim_bridge.mavlink_face import Home
+    from sim_bridge.faces.mavlink_face import Home
     parts = text.split(",")
     try:
         lat, lon, alt = (float(p) for p in parts)
@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--log-dir", default=None, help="write vehicle.jsonl and vehicle.tlog here")
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
-    p.add_argument("--zenoh", default=None, metavar="ENDPOINT", help="publish ground truth on Zenoh (sim_bridge.bus_truth)")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT", help="publish ground truth on Zenoh (sim_bridge.faces.bus_truth)")
     p.add_argument("--zenoh-namespace", default=None, metavar="NS", help="its key prefix (default sim/<sysid>)")
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (default PX4 SITL's)")
     p.add_argument("--key-file", default=None, metavar="PATH",
@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _parse_faults(specs: list[str]):
-    from sim_bridge.vehicle import Fault
+    from sim_bridge.autopilots.vehicle import Fault
     out = []
     for spec in specs:
         what, at, t_text = spec.partition("@")
@@ -164,7 +164,7 @@ def _check_physics_for(args) -> None:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    from offboard.flight.procs import exit_with_parent
+    from offboard.process.children import exit_with_parent
 
     exit_with_parent()  # started by demo, fleet or faults in a session of its own: not outliving it
     try:
@@ -172,7 +172,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:
             raise _UsageError("--sysid and --compid must be in 1..255")
         if args.realtime:
-            from offboard.flight.rt import RealtimeError, require
+            from offboard.process.rt import RealtimeError, require
             try:
                 require(args.realtime, "--realtime")
             except RealtimeError as exc:
@@ -185,7 +185,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         if args.firmware is not None:
             if args.autopilot != "ardupilot":
                 raise _UsageError("--firmware is an ArduPilot option (--autopilot ardupilot)")
-            from sim_bridge.ardupilot_fw import Firmware
+            from sim_bridge.autopilots.ardupilot_fw import Firmware
             try:
                 Firmware.parse(args.firmware)
             except ValueError as exc:
@@ -210,7 +210,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 2
     if args.physics_for:
         from offboard.config import config_to_dict
-        from sim_bridge.ardupilot_json import DEFAULT_PORT, PARM_HEADER, firmware_params, format_parm, serve
+        from sim_bridge.faces.ardupilot_json import DEFAULT_PORT, PARM_HEADER, firmware_params, format_parm, serve
         if args.print_parm:
             config = args.config or "config/default.yaml"
             print(format_parm(firmware_params(cfg.vehicle, cfg.gravity_m_s2),
@@ -218,8 +218,8 @@ def main(argv: Optional[list[str]] = None) -> int:
             return 0
         return serve(cfg, DEFAULT_PORT if args.port is None else args.port, args.log_dir, args.duration,
                      config_to_dict(cfg))
-    from sim_bridge.mavlink_face import FaceError, Home, MavlinkFace, TlogWriter
-    from sim_bridge.vehicle import SimVehicle
+    from sim_bridge.faces.mavlink_face import FaceError, Home, MavlinkFace, TlogWriter
+    from sim_bridge.autopilots.vehicle import SimVehicle
 
     vehicle = SimVehicle(cfg, args.autopilot, args.sysid, args.compid, firmware=args.firmware)
     vehicle.faults = faults
@@ -238,7 +238,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     truth_bus = None
     if args.zenoh:  # ground truth on the bus: the records vehicle.jsonl gets
         from offboard.bus.zenoh_bus import BusError
-        from sim_bridge.bus_truth import TruthBus
+        from sim_bridge.faces.bus_truth import TruthBus
         try:
             truth_bus = TruthBus(args.zenoh, args.zenoh_namespace or f"sim/{args.sysid}", vehicle)
         except BusError as exc:
@@ -284,8 +284,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     print("READY " + json.dumps(ready), flush=True)
     rc = 0
     try:
-        from offboard.flight.rt import realtime
-        with realtime(args.realtime, "--realtime"):  # the physics thread only (offboard.flight.rt)
+        from offboard.process.rt import realtime
+        with realtime(args.realtime, "--realtime"):  # the physics thread only (offboard.process.rt)
             rc = _run(vehicle, face, args.speed, args.duration, log, stop)
     finally:
         for s, h in old.items():

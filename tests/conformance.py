@@ -2,7 +2,7 @@
 
 Run against the real ArduCopter SITL and against the bundled ArduPilot flavour, the two
 dicts of observations are compared key by key (:func:`differences`); the test
-(tests/test_sitl_ardupilot.py) keeps the list of differences it explains.
+(tests/sitl/test_sitl_ardupilot.py) keeps the list of differences it explains.
 
     python tests/conformance.py --url udpin://127.0.0.1:14550 [--json] [--against OTHER.json]
 

@@ -1,5 +1,5 @@
 """MAVLink protocol conformance, PX4's script: the same steps against the real PX4 SITL and the
-bundled PX4 flavour (tests/test_sitl_px4.py compares them and keeps the explained list).
+bundled PX4 flavour (tests/sitl/test_sitl_px4.py compares them and keeps the explained list).
 
     python tests/conformance_px4.py --url udpin://127.0.0.1:14545 [--json]
 

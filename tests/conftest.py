@@ -17,7 +17,7 @@ from typing import Callable, Optional
 
 import pytest
 
-from offboard.flight.procs import free_udp_port  # noqa: F401 (tests import it from conftest)
+from offboard.process.children import free_udp_port  # noqa: F401 (tests import it from conftest)
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere
 
@@ -189,15 +189,46 @@ def vehicle_state(pos=(0.0, 0.0, -5.0), q=(1.0, 0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0
     return VehicleState(t, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(w, float))
 
 
+class FakeClock:
+    """A clock for code that takes one: it reads ``t`` and advances ``tick_s`` at every reading
+    (a link's time-outs then follow it, not the wall clock); ``sleep(s)`` advances ``s`` plus
+    ``overshoot()`` (a scheduler's sleep that wakes late) and counts the sleeps."""
+
+    def __init__(self, t0: float = 1000.0, tick_s: float = 0.0, overshoot=None) -> None:
+        self.t = t0
+        self.tick_s = tick_s
+        self.overshoot = overshoot or (lambda: 0.0)
+        self.sleeps = 0
+
+    def __call__(self) -> float:
+        self.t += self.tick_s
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.sleeps += 1
+        self.t += s + self.overshoot()
+
+
+def finish(p: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
+    """(returncode, stdout, stderr) of a started process, killed if it outlives ``timeout``."""
+    try:
+        out, err = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    return p.returncode, out, err
+
+
 def finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 
 
-# --- Zenoh over loopback (tests/test_bus.py, tests/test_ros2.py) ------------------------------
+# --- Zenoh over loopback (tests/edges/test_bus.py, tests/edges/test_ros2.py) ------------------------------
 
 def free_tcp_endpoint() -> str:
     """A Zenoh endpoint on a free loopback TCP port."""
-    from offboard.cli.fleet import free_tcp_port
+    from offboard.process.children import free_tcp_port
 
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
@@ -323,3 +354,84 @@ def px4_sitl(px4_sitl_binary, tmp_path):
     sitl = Px4Sitl(Px4SitlConfig(px4_sitl_binary.path))
     yield from _ready(sitl, lambda url: wait_px4_ready(url, PX4_READY_TIMEOUT_S, params=PX4_RIG_PARAMS),
                       tmp_path / "sitl")
+
+
+# --- the mission's scripted vehicle (tests/flight/test_loop.py, tests/edges/test_bus.py) -----------
+
+from offboard.flight.mission import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Observation, Setpoint  # noqa: E402
+from offboard.mavlink import modes  # noqa: E402
+
+
+class ScriptedVehicle:
+    """A scripted vehicle for the mission state machine (no sockets): answers commands like PX4
+    would, flies perfectly (tests/flight/test_loop.py, tests/edges/test_bus.py)."""
+
+    def __init__(self, flavour="px4", armed=False, airborne=False, reject_offboard=0, ignore_modes=(),
+                 ignore_arm=False):
+        self.flavour = flavour
+        self.armed = armed
+        self.mode = modes.hold_mode(flavour)
+        self.z = -3.0 if airborne else 0.0
+        self.landed = 2 if airborne else 1
+        self.t = 0.0
+        self.acks: dict[int, Ack] = {}
+        self.reject_offboard = reject_offboard
+        self.ignore_modes = ignore_modes
+        self.ignore_arm = ignore_arm
+        self.commands: list[tuple[float, int, tuple]] = []
+        self.setpoints: list[tuple[float, str]] = []
+
+    def obs(self, now, **kw) -> Observation:
+        st = vehicle_state((0.0, 0.0, self.z), t=self.t)
+        base = dict(now_s=now, state=st, fresh=True, armed=self.armed, mode=self.mode, landed_state=self.landed,
+                    acks=dict(self.acks))
+        base.update(kw)
+        return Observation(**base)
+
+    def apply(self, now, act):
+        self.setpoints.append((now, act.setpoint.value))
+        if act.reference is not None and act.setpoint == Setpoint.TRACK and self.armed:
+            self.z = float(act.reference.pos_ned_m[2])  # a perfect follower
+            self.landed = 2 if self.z < -0.05 else self.landed
+        if self.mode == "LAND" and self.armed:
+            self.z = min(self.z + 0.02, 0.0)
+            if self.z >= 0.0:
+                self.landed = 1
+        if act.command is None:
+            return
+        cmd, params = act.command
+        self.commands.append((now, cmd, params))
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
+            if not self.ignore_arm:
+                self.armed = params[0] == 1.0
+                self.acks[cmd] = Ack(now, 0)
+        elif cmd == MAV_CMD_DO_SET_MODE:
+            name = modes.mode_from_do_set_mode(self.flavour, *params[:3])
+            if name in self.ignore_modes:
+                return
+            if name == modes.offboard_mode(self.flavour) and self.reject_offboard > 0:
+                self.reject_offboard -= 1
+                self.acks[cmd] = Ack(now, 1)  # TEMPORARILY_REJECTED
+                return
+            self.mode = name
+            self.acks[cmd] = Ack(now, 0)
+
+
+def run_mission(veh, p=None, duration=3.0, dt=0.01, steps=20000, inject=None, failsafe="land"):
+    """The mission flown against ``veh`` for ``duration`` s of trajectory: (mission, its acts)."""
+    from offboard.core.trajectory import PaperTrajectory
+    from offboard.flight.mission import Mission
+    from offboard.flight.params import MissionParams
+
+    m = Mission(MissionParams() if p is None else p, veh.flavour, PaperTrajectory(), duration, failsafe)
+    acts = []
+    for i in range(steps):
+        now = i * dt
+        veh.t = now * 1.0
+        kw = inject(now, m) if inject else {}
+        act = m.step(veh.obs(now, **(kw or {})))
+        acts.append(act)
+        if act.finished:
+            break
+        veh.apply(now, act)
+    return m, acts

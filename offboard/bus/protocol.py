@@ -16,7 +16,7 @@ from typing import Any, Optional
 import numpy as np
 
 from offboard import config as C
-from offboard.core.params import Config, TrajectoryConfig
+from offboard.core.params import AttitudeGains, Config, PositionGains, TrajectoryConfig
 from offboard.core.trajectory import MIN_JERK_PEAK_TO_MEAN_SPEED, Trajectory, make_trajectory
 from offboard.core.types import ControlOutput, Reference, VehicleState
 
@@ -196,7 +196,7 @@ def gain_path(key_suffix: str) -> str:
     return ".".join(parts)
 
 
-def get_gain(cfg: Config, dotted: str) -> Any:
+def get_gain(cfg: Config | Gains, dotted: str) -> Any:
     node: Any = C.config_to_dict(cfg)
     for p in dotted.split("."):
         if not isinstance(node, dict) or p not in node:
@@ -205,7 +205,7 @@ def get_gain(cfg: Config, dotted: str) -> Any:
     return node
 
 
-def set_gain(cfg: Config, dotted: str, value: Any) -> Config:
+def set_gain(cfg: Config | Gains, dotted: str, value: Any) -> Config | Gains:
     """``cfg`` with one gain changed, validated as the YAML loader would (CommandError, one line)."""
     try:
         return C.replace_path(cfg, dotted, value)
@@ -213,12 +213,27 @@ def set_gain(cfg: Config, dotted: str, value: Any) -> Config:
         raise CommandError(str(exc)) from None
 
 
-def rebuild_cascade(old, cfg: Config):
-    """A new Cascade for ``cfg`` (new gains) carrying over ``old``'s adaptive estimates
-    (K_hat, n_hat, d_hat), its desired-rate filter (if its parameters are unchanged) and its
-    last output, so the change takes effect on the next cycle without a reset."""
+@dataclass(frozen=True)
+class Gains:
+    """The sections ``<ns>/gains/**`` reads and changes (``GAIN_SECTIONS``), as a flying
+    cascade holds them (a ``Config`` has the same two attributes: either can be read)."""
+
+    position: PositionGains
+    attitude: AttitudeGains
+
+
+def gains_of(cascade) -> Gains:
+    """The gains a cascade flies with (``Cascade.position_gains``, ``attitude_gains``)."""
+    return Gains(cascade.position_gains, cascade.attitude_gains)
+
+
+def rebuild_cascade(old, gains):
+    """A new Cascade with ``gains`` (a :class:`Gains` or a ``Config``: its ``position`` and
+    ``attitude``) on ``old``'s vehicle, carrying over ``old``'s adaptive estimates (K_hat,
+    n_hat, d_hat), its desired-rate filter (if its parameters are unchanged) and its last
+    output, so the change takes effect on the next cycle without a reset."""
     from offboard.control.cascade import Cascade
 
-    new = Cascade(cfg)
+    new = Cascade(old.vehicle, gains.position, gains.attitude, old.gravity_m_s2)
     new.adopt_state(old)
     return new

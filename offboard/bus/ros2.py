@@ -54,7 +54,7 @@ import numpy as np
 ODOMETRY = "nav_msgs/msg/Odometry"
 #: REP-2011 hash of nav_msgs/msg/Odometry (Iron, Jazzy, Kilted, Rolling: the message has not
 #: changed). Computed by :func:`type_hash` below; equal to rosbags' ``hash_rihs01`` and to the
-#: ``nav_msgs__msg__Odometry__EXPECTED_HASH`` that rosidl_generator_c writes (tests/test_ros2.py).
+#: ``nav_msgs__msg__Odometry__EXPECTED_HASH`` that rosidl_generator_c writes (tests/edges/test_ros2.py).
 ODOMETRY_TYPE_HASH = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
 #: what rmw_zenoh on Humble (no type hashes in that distribution) puts in place of a hash
 HUMBLE_TYPE_HASH = "TypeHashNotSupported"
@@ -374,7 +374,7 @@ def rosbags_typestore():
 
 class OdometryEncoder:
     """VehicleState -> CDR bytes: rosbags' serializer when it is installed (the ``ros2``
-    extra), else :func:`encode_odometry` (the two give the same bytes: tests/test_ros2.py)."""
+    extra), else :func:`encode_odometry` (the two give the same bytes: tests/edges/test_ros2.py)."""
 
     def __init__(self, frame_id: str = "map", child_frame_id: str = "base_link", use_rosbags: Optional[bool] = None):
         self.frame_id, self.child_frame_id = frame_id, child_frame_id

@@ -240,7 +240,7 @@ def _close(session) -> None:
 # =========================================================================================
 
 class FlightBus:
-    """What ``offboard.flight.run`` calls once per cycle (all non-blocking):
+    """What ``offboard.flight.mavlink_flight`` calls once per cycle (all non-blocking):
 
     - :meth:`wrap` the mission's trajectory (so commands can switch it);
     - :meth:`poll` before the mission step: applies trajectory commands and gain changes
@@ -428,24 +428,25 @@ class FlightBus:
             if payload is not None:
                 self._reply_err(query, f"{key}: set one gain at a time (e.g. {prefix}/attitude/gamma1)")
                 return controller
-            value = {s: P.get_gain(controller.cfg, s) for s in P.GAIN_SECTIONS}
+            gains = P.gains_of(controller)
+            value = {s: P.get_gain(gains, s) for s in P.GAIN_SECTIONS}
             self._reply(query, {"key": "", "value": value, "tick": k}, key=prefix)
             return controller
         try:
             dotted = P.gain_path(suffix)
             if payload is None:
-                self._reply(query, {"key": dotted, "value": P.get_gain(controller.cfg, dotted), "tick": k}, key=key)
+                self._reply(query, {"key": dotted, "value": P.get_gain(P.gains_of(controller), dotted), "tick": k}, key=key)
                 return controller
             try:
                 value = json.loads(payload.to_string())
             except (ValueError, UnicodeDecodeError):
                 raise P.CommandError(f"{dotted}: the value is not JSON") from None
-            new_cfg = P.set_gain(controller.cfg, dotted, value)
+            new_gains = P.set_gain(P.gains_of(controller), dotted, value)
         except P.CommandError as exc:
             self._reply_err(query, str(exc))
             return controller
-        controller = P.rebuild_cascade(controller, new_cfg)
-        applied = P.get_gain(new_cfg, dotted)
+        controller = P.rebuild_cascade(controller, new_gains)
+        applied = P.get_gain(new_gains, dotted)
         self.log(f"bus: gain {dotted} = {applied}")
         self._reply(query, {"key": dotted, "value": applied, "tick": k}, key=key)
         return controller

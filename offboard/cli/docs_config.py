@@ -5,7 +5,7 @@ comment beside it in the source.
 
     python -m offboard.cli.docs_config > docs/config.md
 
-tests/test_docs_config.py checks that docs/config.md is what this prints.
+tests/core/test_docs_config.py checks that docs/config.md is what this prints.
 """
 
 from __future__ import annotations

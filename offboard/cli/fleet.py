@@ -5,7 +5,7 @@ process, on a free TCP port), N bundled vehicles (sysids 1..N, their own UDP por
 truth on ``sim/<i>``) and N ``offboard fly`` controllers (namespaces ``fleet/v1..vN``), each
 on a copy of the trajectory offset by ``--spacing`` metres east, then prints one summary row
 per vehicle. Exit 0 only if every controller exited 0 (flight done, acceptance met).
-Every vehicle and controller runs in a session of its own (``offboard.flight.procs``): Ctrl-C
+Every vehicle and controller runs in a session of its own (``offboard.process.children``): Ctrl-C
 reaches this process only, which passes it on to each controller (they land their
 vehicles), waits until each vehicle is on the ground and disarmed (or holding), stops them
 and exits 130; a second Ctrl-C stops everything at once.
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,15 +27,10 @@ from pathlib import Path
 from typing import Optional
 
 from offboard.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from offboard.process.children import free_tcp_port
 
 INTERRUPT_LAND_S = 40.0  # after a Ctrl-C: how long the controllers get to land and exit
 TRAJECTORIES = ("circle", "figure8", "hover")
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _usage(msg: str) -> Exception:
@@ -72,7 +66,7 @@ def cmd_fleet(args) -> int:
     from offboard.cli.common import resolve_config
     from offboard.cli.flight_run import (Interrupt, realtime_priorities, start_vehicle, stop_vehicle,
                                          vehicle_command)
-    from offboard.flight.procs import free_udp_port, popen_own_group, wait_vehicle_down
+    from offboard.process.children import free_udp_port, popen_own_group, wait_vehicle_down
 
     if not 1 <= args.vehicles <= 16:
         raise _usage(f"--vehicles {args.vehicles}: must be in 1..16")
@@ -189,7 +183,7 @@ def cmd_fleet(args) -> int:
 
 def _stop(p: subprocess.Popen, timeout_s: float = 15.0) -> None:
     """SIGINT first (the controller lands the vehicle), SIGKILL after ``timeout_s``."""
-    from offboard.flight.procs import stop
+    from offboard.process.children import stop
 
     stop(p, signal.SIGINT, timeout_s)
 

@@ -20,7 +20,7 @@ from typing import Callable, Optional
 
 from offboard.cli.common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError, choose_controller, fmt,
                                  print_summary, resolve_config, wrote)
-from offboard.flight.procs import DEMO_VEHICLE_SETS
+from offboard.process.children import DEMO_VEHICLE_SETS
 
 READY_TIMEOUT_S = 15.0
 PROGRESS_S = 5.0  # a progress line this often within a long phase (not with --json)
@@ -31,7 +31,7 @@ def usage_error(msg: str) -> Exception:
     return UsageError(msg)
 
 
-def load_flight(config: str, overrides: list[str], law: Optional[str] = None):
+def load_flight(config: str, overrides: list, law: Optional[str] = None):
     """``--config`` (a path or a bundled preset) with ``--set`` and ``--controller`` (``law``):
     the validated FlightConfig, its controller checked (``choose_controller``)."""
     from dataclasses import replace
@@ -105,12 +105,13 @@ def run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as
     (``exit_reason`` "interrupted (SIGINT); vehicle in LAND"), never accepted, whatever the
     vehicle did after it; one that comes after the flight ended leaves its "landed"."""
     from offboard.mavlink import link as L
-    from offboard.flight.run import FlightSetupError, fly
+    from offboard.flight.mavlink_flight import fly
+    from offboard.flight.vehicle_setup import FlightSetupError
 
     if backend == "mavsdk":
         if fcfg.link.key_file:
             raise usage_error("link.key_file: MAVLink 2 signing is implemented for --backend pymavlink only")
-        from offboard.flight.mavsdk_backend import fly  # noqa: F811 - the same signature over MAVSDK
+        from offboard.flight.mavsdk_flight import fly  # noqa: F811 - the same signature over MAVSDK
 
     if duration is not None and not duration > 0:
         raise usage_error(f"--duration: must be > 0, got {duration}")
@@ -127,7 +128,7 @@ def run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as
             raise usage_error(str(exc)) from None
         down = None
         if vehicle is not None:  # the controller is done; the vehicle gets to land before it stops
-            from offboard.flight.procs import wait_vehicle_down
+            from offboard.process.children import wait_vehicle_down
 
             down = wait_vehicle_down(vehicle[1], res.flavour, give_up=lambda: intr.count > 1)
             stop_vehicle(vehicle[0])
@@ -140,7 +141,7 @@ def run_flight(fcfg, url: str, duration: Optional[float], out: Optional[str], as
 def _summarize(res, fcfg, intr: Interrupt, down: Optional[dict], extra: Optional[dict], out: Optional[str],
                title: str, as_json: bool, backend: str, post: Optional[Callable] = None) -> int:
     """The summary (figures, loop, modes, end) written and printed; the exit code."""
-    from offboard.flight.run import accepted
+    from offboard.flight.cycle import accepted
 
     fig = dict(res.figures)
     fig["wall_s"] = res.wall_s
@@ -217,11 +218,12 @@ def _print(fig: dict) -> None:
         print(f"  {'vehicle end':<32} {fig['vehicle_end']['end']}")
 
 
-def zenoh_overrides(endpoint: Optional[str]) -> list[str]:
-    """``--zenoh ENDPOINT``: the bus on, as a client of that endpoint (offboard.bus.zenoh_bus)."""
+def zenoh_overrides(endpoint: Optional[str]) -> list[tuple]:
+    """``--zenoh ENDPOINT``: the bus on, as a client of that endpoint (offboard.bus.zenoh_bus);
+    typed (key, value) overrides (offboard.config.Override)."""
     if not endpoint:
         return []
-    return ["bus.enabled=true", f"bus.endpoints.connect={json.dumps([endpoint])}"]
+    return [("bus.enabled", True), ("bus.endpoints.connect", [endpoint])]
 
 
 def check_bus(fcfg, backend: str) -> None:
@@ -242,10 +244,10 @@ def vehicle_command(port: int, autopilot: str, config: str, log_dir: Optional[Pa
 
 
 def start_vehicle(cmd: list[str], timeout_s: float = READY_TIMEOUT_S) -> tuple[subprocess.Popen, dict]:
-    """Start it in a session of its own (offboard.flight.procs: a Ctrl-C reaches this process, which
+    """Start it in a session of its own (offboard.process.children: a Ctrl-C reaches this process, which
     lands it before stopping it) and wait for its ``READY {json}`` line; RuntimeError if it
     does not come. Whatever interrupts the wait stops it."""
-    from offboard.flight.procs import popen_own_group
+    from offboard.process.children import popen_own_group
 
     proc = popen_own_group(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -272,7 +274,7 @@ def start_vehicle(cmd: list[str], timeout_s: float = READY_TIMEOUT_S) -> tuple[s
 
 def stop_vehicle(proc: subprocess.Popen) -> None:
     """SIGTERM, SIGKILL after 3 s (it stops at once: it has no flight of its own to end)."""
-    from offboard.flight.procs import stop
+    from offboard.process.children import stop
 
     stop(proc)
 
@@ -288,7 +290,7 @@ def realtime_priorities(choice: str, log, processes: int = 2) -> tuple[int, int]
     fleets; with normal scheduling 6-20 missed deadlines of 2800 and all landed).
     ``PRIO`` asks for it (vehicle at PRIO - 10, at least 1) and fails with one line if not
     permitted; ``off``: normal scheduling."""
-    from offboard.flight import rt
+    from offboard.process import rt
 
     if choice == "off":
         return 0, 0

@@ -4,13 +4,12 @@
 Exit codes as the rest of the CLI: 0 done (demo: and the acceptance bounds met), 1 failed
 or failsafe, 2 a user mistake (bad URL, no vehicle, bad config), 130 interrupted (after the
 vehicle was switched to Hold/Land). ``demo`` starts its bundled vehicle in a session of its
-own (``offboard.flight.procs``), so a Ctrl-C reaches the controller only: it lands the vehicle,
+own (``offboard.process.children``), so a Ctrl-C reaches the controller only: it lands the vehicle,
 ``demo`` waits until the vehicle is down (or holding), then stops it.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
@@ -19,7 +18,8 @@ from offboard.cli.common import EXIT_FAILED, UsageError, add_config_args, add_co
 from offboard.cli.flight_run import (add_realtime_arg, check_bus, load_flight, preset_rate_hz, realtime_priorities,
                                      run_flight, start_vehicle, stderr_log, stop_vehicle, usage_error, vehicle_command,
                                      with_realtime_priority, zenoh_overrides)
-from offboard.flight.procs import free_udp_port
+from offboard.config import override_key
+from offboard.process.children import free_udp_port
 
 
 def key_overrides(args) -> list[str]:
@@ -36,13 +36,13 @@ def key_overrides(args) -> list[str]:
         load_key(path)
     except SigningError as exc:
         raise usage_error(str(exc)) from None
-    return [f"link.key_file={json.dumps(str(path))}"]
+    return [("link.key_file", str(path))]
 
 
 def cmd_fly(args) -> int:
 
     out_dir(args.out)
-    rt_sets = [] if args.realtime is None else [f"controller.realtime_priority={args.realtime}"]
+    rt_sets = [] if args.realtime is None else [("controller.realtime_priority", args.realtime)]
     fcfg = load_flight(args.config, args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args) + rt_sets,
                        args.controller)
     check_bus(fcfg, args.backend)
@@ -88,13 +88,13 @@ def cmd_demo(args) -> int:
         raise usage_error("--backend mavsdk: only --autopilot px4 (MAVSDK's flight modes are PX4's)")
     if args.backend == "mavsdk" and args.output == "torque":
         raise usage_error("--backend mavsdk: --output torque is not offered (use rates or attitude)")
-    overrides = [f"controller.output={args.output}", f"controller.rate_hz={DEMO_RATE_HZ[args.output]:g}"]
+    overrides = [("controller.output", args.output), ("controller.rate_hz", DEMO_RATE_HZ[args.output])]
     overrides += args.overrides + zenoh_overrides(args.zenoh) + key_overrides(args)
     if args.autopilot == "ardupilot":  # the bundled ArduPilot ships with bit 3 clear, as ArduCopter
-        overrides.append("mission.set_guid_options=true")
+        overrides.append(("mission.set_guid_options", True))
     fcfg = load_flight(args.config, overrides, args.controller)
     vehicle_sets = demo_vehicle_sets(args.overrides, stderr_log(args.json))
-    if not any(o.split("=", 1)[0].strip() == "controller.rate_hz" for o in args.overrides):
+    if not any(override_key(o) == "controller.rate_hz" for o in args.overrides):
         preset_hz = preset_rate_hz(args.config)
         if preset_hz != fcfg.base.controller.rate_hz:
             stderr_log(args.json)(f"note: the demo flies --output {args.output} at {fcfg.base.controller.rate_hz:g} Hz, "
@@ -133,7 +133,7 @@ def demo_vehicle_sets(overrides: list[str], log) -> tuple[str, ...]:
     one line; the others change the controller's side only."""
     extra: tuple[str, ...] = ()
     for o in overrides:
-        key = o.split("=", 1)[0].strip()
+        key = override_key(o)
         if key.split(".", 1)[0] in VEHICLE_SIDE_SECTIONS:
             extra += ("--set", o)
             log(f"--set {key}: applied to the controller's model and to the bundled vehicle")

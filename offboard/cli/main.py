@@ -134,7 +134,7 @@ def cmd_controllers(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from offboard.flight.procs import exit_with_parent
+    from offboard.process.children import exit_with_parent
 
     exit_with_parent()  # started by fleet or faults in a session of its own: not outliving it
     try:

@@ -13,7 +13,7 @@ from offboard.cli.gains import gains_report
 
 
 def cmd_simulate(args) -> int:
-    from sim_bridge.closed_loop import run_closed_loop, settle_times  # the CLI is where the two packages meet
+    from sim_bridge.physics.closed_loop import run_closed_loop, settle_times  # the CLI is where the two packages meet
 
     cfg = load_preset(args.config, args.overrides)
     cfg = choose_controller(cfg, args.controller, args.config, attitude_only=cfg.sim.attitude_reference.enabled)

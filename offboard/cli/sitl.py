@@ -72,12 +72,12 @@ def cmd_demo_sitl(args) -> int:
     bundled = getattr(args, "physics", "sitl") == "bundled"
     speedup = float(getattr(args, "speedup", 1.0))  # checked by cmd_demo
     config = args.config or (BUNDLED_CONFIG if bundled else SITL_CONFIG)
-    overrides = [f"controller.output={args.output}", f"controller.rate_hz={SITL_DEMO_RATE_HZ[args.output]:g}"]
+    overrides = [("controller.output", args.output), ("controller.rate_hz", SITL_DEMO_RATE_HZ[args.output])]
     if bundled:  # ArduCopter linearises its throttle (MOT_THST_EXPO): thrust is linear in it, anchored
         # at the hover throttle it reports (and learns); the model's own curve stays the physics'
         overrides += list(BUNDLED_CONTROLLER_OVERRIDES)
     if bundled or speedup != 1.0:  # ticks at rate_hz of the firmware's time, whatever its speed (offboard.flight.pacing)
-        overrides.append("controller.clock=vehicle")
+        overrides.append(("controller.clock", "vehicle"))
     overrides += args.overrides + zenoh_overrides(args.zenoh)
     fcfg, log, veh_prio, out = _flight_setup(config, overrides, args)
     timeout_s = DEFAULT_TIMEOUT_S
@@ -87,8 +87,8 @@ def cmd_demo_sitl(args) -> int:
             sitl_cfg = physics.sitl_config(found.path, fcfg.base, speedup)
         except ValueError as exc:
             raise _usage(str(exc)) from None
-    else:  # the firmware's own quad: only the declination of the home (sim_bridge.ardupilot_json)
-        from sim_bridge.ardupilot_json import SITL_HOME_DECLINATION_RAD, format_parm
+    else:  # the firmware's own quad: only the declination of the home (sim_bridge.faces.ardupilot_json)
+        from sim_bridge.faces.ardupilot_json import SITL_HOME_DECLINATION_RAD, format_parm
 
         home_parm = (out / "ardupilot-home.parm").resolve()
         home_parm.write_text(format_parm({"COMPASS_DEC": SITL_HOME_DECLINATION_RAD},
@@ -114,15 +114,15 @@ def cmd_demo_sitl(args) -> int:
 
 
 BUNDLED_CONFIG = "config/ardupilot-json.yaml"
-BUNDLED_CONTROLLER_OVERRIDES = ("vehicle.thrust_model_factor=0", "mission.hover_throttle_param=true",
-                                "mission.set_guid_options=true")
+BUNDLED_CONTROLLER_OVERRIDES = (("vehicle.thrust_model_factor", 0.0), ("mission.hover_throttle_param", True),
+                                ("mission.set_guid_options", True))
 
 
 class BundledPhysics:
     """``sim-vehicle --physics-for ardupilot`` as the SITL's physics (``--model JSON``): the
     model of the flight's config (with the same ``--set`` overrides), one frame per main-loop
     cycle (SIM_RATE_HZ 400, the model stepped at 400 Hz), ArduCopter parameters derived for it
-    (``sim_bridge.ardupilot_json.firmware_params``, written to ``OUT/ardupilot-physics.parm``),
+    (``sim_bridge.faces.ardupilot_json.firmware_params``, written to ``OUT/ardupilot-physics.parm``),
     its ground truth in ``OUT/physics/physics.jsonl``."""
 
     def __init__(self, config: str, overrides: list, out: Path, log) -> None:
@@ -135,7 +135,7 @@ class BundledPhysics:
 
     def sitl_config(self, binary: Path, cfg, speedup: float = 1.0):
         from offboard.lab import sitl as S
-        from sim_bridge.ardupilot_json import PARM_HEADER, firmware_params, format_parm
+        from sim_bridge.faces.ardupilot_json import PARM_HEADER, firmware_params, format_parm
 
         parm = (self.out / "ardupilot-physics.parm").resolve()  # the firmware runs in its own folder
         if cfg.vehicle.frame not in ("quad_x", "quad_plus"):
@@ -183,8 +183,8 @@ class BundledPhysics:
     def report(self, res, fig: dict, cfg) -> None:
         """Stop the physics (its log complete), then ``fig["physics"]``: lockstep counters,
         speed, and the truth against the flight's estimate and reference
-        (``sim_bridge.ardupilot_json.truth_figures``)."""
-        from sim_bridge.ardupilot_json import read_truth_log, truth_figures
+        (``sim_bridge.faces.ardupilot_json.truth_figures``)."""
+        from sim_bridge.faces.ardupilot_json import read_truth_log, truth_figures
 
         self.stop()
         try:
@@ -221,7 +221,7 @@ def cmd_demo_px4_sitl(args) -> int:
     except S.SitlNotFound as exc:
         raise _usage(str(exc)) from None
     config = args.config or PX4_SITL_CONFIG
-    overrides = [f"controller.output={args.output}", f"controller.rate_hz={PX4_SITL_DEMO_RATE_HZ[args.output]:g}"]
+    overrides = [("controller.output", args.output), ("controller.rate_hz", PX4_SITL_DEMO_RATE_HZ[args.output])]
     overrides += args.overrides + zenoh_overrides(args.zenoh)
     fcfg, log, _, out = _flight_setup(config, overrides, args)
     sitl = S.Px4Sitl(S.Px4SitlConfig(found.path))
@@ -260,7 +260,7 @@ def _fly_on_sitl(sitl, name: str, found, ready, fcfg, args, out: Path, log, auto
         log(f"{name} SITL {found.path} started: instance {proc.instance}, pid {proc.pid}, "
             f"MAVLink to {proc.url}, folder {proc.folder}")
         if veh_prio:  # as the bundled vehicle: the autopilot below the controller, above the rest
-            from offboard.flight.rt import set_process_fifo
+            from offboard.process.rt import set_process_fifo
 
             ok = set_process_fifo(proc.pid, veh_prio)
             log(f"SITL at SCHED_FIFO {veh_prio}" if ok else "note: the SITL keeps normal scheduling (not permitted)")

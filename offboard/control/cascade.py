@@ -14,7 +14,7 @@ from offboard.control.attitude import AFTSMC
 from offboard.control.position import AccelerationObserver, AdaptiveBackstepping, attitude_from_b3_yaw
 from offboard.control.reference import AttitudeReferenceLimiter
 from offboard.core.geometry import q_conj, q_mul
-from offboard.core.params import Config
+from offboard.core.params import AttitudeGains, Config, PositionGains, VehicleParams
 from offboard.core.types import ControlOutput, Limits, Reference, VehicleState
 
 
@@ -167,31 +167,39 @@ class Cascade:
 
     name = "abc_aftsmc"
 
-    def __init__(self, cfg: Config):
-        v = cfg.vehicle
-        self.cfg = cfg
-        self.curve = ThrustCurve.for_vehicle(v, cfg.gravity_m_s2)
-        self.position = AdaptiveBackstepping(cfg.position, v.mass_kg, cfg.gravity_m_s2,
-                                             min(v.thrust_max_n, self.curve.thrust_max_n))
-        self.attitude = AFTSMC(cfg.attitude, v.inertia_kg_m2)
-        self.rate_filter = DesiredRateFilter(cfg.attitude.filter_wn_rad_s, cfg.attitude.filter_zeta)
-        self.observer = AccelerationObserver(cfg.position.observer_bandwidth_rad_s, v.mass_kg, cfg.gravity_m_s2)
-        a = cfg.attitude
+    def __init__(self, vehicle: VehicleParams, position: PositionGains, attitude: AttitudeGains,
+                 gravity_m_s2: float = 9.8):
+        """From the vehicle and the two loops' gains (``Cascade.from_config(cfg)`` takes them
+        from a preset). Nothing else is read, then or later."""
+        v, g, a = vehicle, float(gravity_m_s2), attitude
+        self.vehicle, self.position_gains, self.attitude_gains, self.gravity_m_s2 = vehicle, position, attitude, g
+        self.curve = ThrustCurve.for_vehicle(v, g)
+        self.position = AdaptiveBackstepping(position, v.mass_kg, g, min(v.thrust_max_n, self.curve.thrust_max_n))
+        self.attitude = AFTSMC(attitude, v.inertia_kg_m2)
+        self.rate_filter = DesiredRateFilter(a.filter_wn_rad_s, a.filter_zeta)
+        self.observer = AccelerationObserver(position.observer_bandwidth_rad_s, v.mass_kg, g)
         self.ref_limiter = AttitudeReferenceLimiter(a.filter_wn_rad_s, a.ref_rate_max_rad_s, a.ref_acc_max_rad_s2,
                                                     math.radians(a.ref_tilt_priority_deg))
-        self._rate_ff = cfg.attitude.rate_ff
-        self._dob = cfg.position.disturbance_observer
-        self._d_max = cfg.position.bias_max_m_s2
+        self._yaw_fixed_rad = None if position.yaw_deg is None else math.radians(position.yaw_deg)
+        self._tilt_max_rad = position.tilt_max_rad
+        self._rate_ff = a.rate_ff
+        self._dob = position.disturbance_observer
+        self._d_max = position.bias_max_m_s2
         self._curve_max, self._curve_k = self.curve.thrust_max_n, self.curve.factor
         # w^2 = A^-1 [F, tau] of the vehicle's rotors, rows as floats: is the wrench makeable?
         self._alloc_rows = tuple(tuple(float(x) for x in row) for row in np.linalg.inv(allocation_matrix(v)))
         self._w2_lo, self._w2_hi = v.rotor_speed_min_rad_s ** 2, v.rotor_speed_max_rad_s ** 2
-        self._aw_pos, self._aw_att = cfg.position.anti_windup, cfg.attitude.anti_windup
+        self._aw_pos, self._aw_att = position.anti_windup, a.anti_windup
         # D23: a wrench the rotors cannot make is sent as the one a priority mixer makes of it
         # (with the rates and attitude outputs only the thrust is sent: it is the thrust the
         # autopilot's own allocator would leave)
-        self._desat = Mixer(v, "priority") if cfg.attitude.desaturation == "priority" else None
+        self._desat = Mixer(v, "priority") if a.desaturation == "priority" else None
         self.reset()
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Cascade":
+        """The cascade of a preset: its vehicle, ``position`` and ``attitude`` sections, gravity."""
+        return cls(cfg.vehicle, cfg.position, cfg.attitude, cfg.gravity_m_s2)
 
     def reset(self) -> None:
         self.position.reset()
@@ -264,7 +272,7 @@ class Cascade:
         if mode == "filter":
             w_d, w_d_dot = self.rate_filter.step_raw(list(q_d), dt_s)
         elif mode == "flat" or mode == "model":
-            yaw = ref.yaw_rad if self.cfg.position.yaw_deg is None else math.radians(self.cfg.position.yaw_deg)
+            yaw = ref.yaw_rad if self._yaw_fixed_rad is None else self._yaw_fixed_rad
             rates = None
             if mode == "model":  # D21
                 zero = (0.0, 0.0, 0.0)
@@ -276,7 +284,7 @@ class Cascade:
                 F_dot = (f[0] * f_dot[0] + f[1] * f_dot[1] + f[2] * f_dot[2]) / fn if fn > 1e-9 else 0.0
                 rates = position.force_rates(v, q, w, vd, ad, jd, sd, e_v, F, F_dot, d)
             w_d, w_d_dot = flat_rates(position.mass_kg, f, ref, yaw, force_rates=rates,
-                                      tilt_max_rad=self.cfg.position.tilt_max_rad)
+                                      tilt_max_rad=self._tilt_max_rad)
             w_d, w_d_dot = w_d.tolist(), w_d_dot.tolist()
         elif mode == "limited":  # D16: the attitude loop tracks q_r, not q_d
             q_d, w_d, w_d_dot = self.ref_limiter.step(q_d, dt_s, q, w)

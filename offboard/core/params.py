@@ -157,7 +157,7 @@ class ControllerConfig:
     # that the error figures are computed the same way)
     output: Literal["rates", "attitude", "torque", "position"] = "rates"
     dt_max_s: float = _f(0.1, gt=0.0)  # dt is clamped to this
-    # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.flight.rt); 0: normal
+    # Linux SCHED_FIFO priority of the loop thread in `fly` (offboard.process.rt); 0: normal
     # scheduling. Asked for and not permitted -> a one-line error, not a silent fallback.
     realtime_priority: int = _f(0, ge=0, le=99)
     # the autopilot's rate-loop bandwidth: with output rates/attitude, `gains: auto` keeps the

@@ -1,2 +1,2 @@
 """The flight: the loop that owns time, the mission, the outputs, the set-up with the autopilot,
-real-time scheduling, processes, logs, and the same loop over MAVSDK."""
+logs, and the same loop over MAVSDK (real time and child processes: ``offboard.process``)."""

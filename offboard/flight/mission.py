@@ -38,7 +38,7 @@ HEARTBEAT's custom_mode (not by the ACK alone), retried on TEMPORARILY_REJECTED 
 Arming is MAV_CMD_COMPONENT_ARM_DISARM (400) param1 = 1, confirmed by base_mode's
 SAFETY_ARMED bit. ArduCopter takes the same commands, with GUIDED for OFFBOARD.
 
-The machine never touches a socket or a clock: the runner (``offboard.flight.run``) gives it an
+The machine never touches a socket or a clock: the runner (``offboard.flight.mavlink_flight``) gives it an
 :class:`Observation` per cycle and executes the :class:`Action` it returns (which setpoint
 to stream, which COMMAND_LONG to send).
 """

@@ -33,7 +33,7 @@ import numpy as np
 
 from offboard.core.allocation import allocation_matrix
 from offboard.mavlink.link import Codec, thrust_field
-from offboard.flight.loop import Command
+from offboard.flight.safety import Command
 from offboard.mavlink.modes import Flavour
 from offboard.core.params import VehicleParams
 from offboard.core.types import ControlOutput

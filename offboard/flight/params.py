@@ -64,7 +64,7 @@ class MissionParams:
 
 @dataclass(frozen=True)
 class SafetyParams:
-    """Guards applied on every cycle (``offboard.flight.loop``)."""
+    """Guards applied on every cycle (``offboard.flight.safety``, ``offboard.flight.watches``)."""
 
     stale_after_s: float = _f(0.3, gt=0.0)  # no fresh state for this long -> failsafe
     thrust_min_norm: float = _f(0.05, ge=0.0, lt=1.0)  # in flight
@@ -77,7 +77,7 @@ class SafetyParams:
     alt_min_m: float = -1.0  # altitude = -z_ned [m], bounds while flying
     alt_max_m: float = 30.0
     failsafe_mode: Literal["land", "hold"] = "land"
-    # sustained saturation (offboard.flight.loop.SaturationWatch): in flight, when more than
+    # sustained saturation (offboard.flight.watches.SaturationWatch): in flight, when more than
     # saturation_fraction_max of the cycles of the last saturation_window_s are saturated
     # (cascade thrust/tilt/torque clamps, the guard's thrust limit, a position error beyond
     # saturation_err_m or an attitude error beyond saturation_att_err: with rate setpoints
@@ -214,14 +214,14 @@ class FlightConfig:
 _SECTIONS = _config.FLIGHT_SECTIONS
 
 
-def load_flight_config(path: str | Path, overrides: Iterable[str] = ()) -> FlightConfig:
+def load_flight_config(path: str | Path, overrides: Iterable[_config.Override] = ()) -> FlightConfig:
     """``load_config`` for a file that may also carry ``mission``, ``safety``, ``link``.
 
     ConfigError (one line, naming the file and key) for anything wrong.
     """
     path = Path(path)
     overrides = list(overrides)
-    base_over = [o for o in overrides if o.split("=", 1)[0].split(".")[0].strip() not in _SECTIONS]
+    base_over = [o for o in overrides if _config.override_key(o).split(".")[0] not in _SECTIONS]
     flight_over = [o for o in overrides if o not in base_over]
     data = _config.load_tree(path)
     origins = data.get(_config.ORIGINS, {})

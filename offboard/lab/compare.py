@@ -1,6 +1,6 @@
 """`offboard compare`: every controller on every scenario of a scenario file, same seed, one
 table. An edge module, like the CLI: it brings the controllers and the in-process
-simulator (``sim_bridge.closed_loop``) together; the pure core never imports it.
+simulator (``sim_bridge.physics.closed_loop``) together; the pure core never imports it.
 
 Every controller flies with the same actuator limits (``ActuatorLimit``). ``CONTROLLERS`` is
 the registry and ``make_controller(name, cfg)`` builds one from a config; each takes its gains
@@ -203,7 +203,7 @@ def run_task(task: Task, flown: tuple | None = None) -> dict:
     """Fly one controller on one scenario; figures as in the module docstring, plus a
     down-sampled error trace for the overlay plots. ``flown``: (RunResult, wall_s) of the
     flight when it was flown already (``run_tasks_batch``)."""
-    from sim_bridge.closed_loop import run_closed_loop
+    from sim_bridge.physics.closed_loop import run_closed_loop
 
     cfg = load_config(task.base, list(task.overrides))
     if flown is None:

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Optional
 
-from offboard.flight.procs import run_to_end
+from offboard.process.children import run_to_end
 
 AUTOPILOT_ROW = "autopilot"
 # the rows a comparison on the firmware flies unless --controllers says otherwise
@@ -58,7 +58,8 @@ def _row_figures(row: str, proc: subprocess.CompletedProcess, out: Path) -> dict
         "accepted": bool(fig.get("accepted")),
         "exit_reason": fig.get("exit_reason") or (err[-1] if err else "no summary"),
         "pos_rmse_settled_m": fig.get("pos_rmse_settled_m"),
-        "att_err_max_settled": fig.get("att_err_max_settled"),
+        # the `position` output: the autopilot flies; our controller's attitude error is not its measure
+        "att_err_max_settled": None if fig.get("output") == "position" else fig.get("att_err_max_settled"),
         "truth_pos_rmse_settled_m": physics.get("truth_pos_rmse_settled_m"),
         "wall_s": fig.get("wall_s"),
         "out": str(out),
@@ -106,7 +107,8 @@ def firmware_table(result: dict) -> str:
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in result["rows"]:
         name = f"{own} (`{AUTOPILOT_ROW}`)" if r["controller"] == AUTOPILOT_ROW else f"`{r['controller']}`"
-        att = "-" if r["att_err_max_settled"] is None else f"{r['att_err_max_settled']:.4f}"
+        att = ("(not its measure)" if r["output"] == "position" else "-" if r["att_err_max_settled"] is None
+               else f"{r['att_err_max_settled']:.4f}")
         cells = [name, _fmt_m(r["pos_rmse_settled_m"])] + ([_fmt_m(r["truth_pos_rmse_settled_m"])] if truth else [])
         cells += [att, "yes" if r["accepted"] else "no", str(r["exit_reason"])]
         lines.append("| " + " | ".join(cells) + " |")

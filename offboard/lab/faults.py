@@ -1,7 +1,7 @@
 """Fault scenarios over real UDP: the bundled vehicle and ``offboard fly`` as subprocesses,
 a lossy relay (``offboard.lab.relay``) between them, one fault each; what the vehicle ends in
 and how fast. ``offboard faults [--table] [--only NAME ...]`` runs them and prints the
-Markdown table of docs/security.md, "Faults tried"; ``tests/test_faults_net.py`` asserts
+Markdown table of docs/security.md, "Faults tried"; ``tests/lab/test_faults_net.py`` asserts
 on the same :class:`Outcome`.
 
 The vehicle's end state comes from its own ``vehicle.jsonl`` (the last truth record: armed,
@@ -13,7 +13,7 @@ Allowed end states: a safe end mode of :func:`offboard.mavlink.modes.safe_end_mo
 PX4: HOLD, LAND, RTL: the vehicle's own failsafe after an offboard loss is PX4's, AUTO.RTL),
 or landed and disarmed (never armed counts as disarmed).
 
-Vehicle and controller run in sessions of their own (``offboard.flight.procs``): a Ctrl-C reaches
+Vehicle and controller run in sessions of their own (``offboard.process.children``): a Ctrl-C reaches
 this process only, which passes it on to the controller (it lands the vehicle through the
 relay, still running), waits until the vehicle is down, then stops everything.
 
@@ -39,7 +39,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from offboard.mavlink import modes
-from offboard.flight.procs import popen_own_group, wait_vehicle_down
+from offboard.process.children import popen_own_group, wait_vehicle_down
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = str(REPO / "config" / "default.yaml")
@@ -87,7 +87,7 @@ class Outcome:
 
 
 def _free_port() -> int:
-    from offboard.flight.procs import free_udp_port
+    from offboard.process.children import free_udp_port
     return free_udp_port()
 
 
@@ -131,7 +131,7 @@ class _Procs:
 
 
 def _start_vehicle(procs: _Procs, url_port: int, log_dir: Path, extra: tuple = ()) -> tuple[subprocess.Popen, dict]:
-    from offboard.flight.procs import DEMO_VEHICLE_SETS
+    from offboard.process.children import DEMO_VEHICLE_SETS
     cmd = [sys.executable, "-m", "sim_bridge", "--autopilot", "px4", "--url", f"udpout:127.0.0.1:{url_port}",
            "--config", CONFIG, "--log-dir", str(log_dir)]
     for s in DEMO_VEHICLE_SETS:
@@ -253,7 +253,7 @@ class BundledVehicle:
         pass
 
     def truth_log(self, work: Path) -> Optional[Path]:
-        """Its ``vehicle.jsonl`` (what :func:`offboard.flight.procs.wait_vehicle_down` reads)."""
+        """Its ``vehicle.jsonl`` (what :func:`offboard.process.children.wait_vehicle_down` reads)."""
         return work / "vehicle" / "vehicle.jsonl"
 
     def end(self, oc: "Outcome", work: Path, tap: _HeartbeatTap) -> None:

@@ -18,7 +18,7 @@ instance of ``$OFFBOARD_SITL_INSTANCES``), started per scenario and always stopp
 
 What PX4 does on these faults, with its defaults on this SITL (COM_OF_LOSS_T 1 s,
 COM_OBL_RC_ACT 0 and no manual control, so its fallback chain ends in RTL): see
-the fault table of docs/security.md; the bundled PX4 flavour follows the same chain (sim_bridge.px4).
+the fault table of docs/security.md; the bundled PX4 flavour follows the same chain (sim_bridge.autopilots.px4).
 """
 
 from __future__ import annotations

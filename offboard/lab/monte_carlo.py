@@ -1,6 +1,6 @@
 """Monte Carlo draws around one scenario of `offboard compare` (`compare --monte-carlo N`):
 random initial states and plant parameters, every controller on every draw, success rates
-and RMSE percentiles. Batches the plants of many flights (sim_bridge.batch) when each worker
+and RMSE percentiles. Batches the plants of many flights (sim_bridge.physics.batch) when each worker
 has enough of them. No I/O besides the worker processes of compare's pool."""
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def run_tasks_batch(tasks: Sequence[Task]) -> list[dict]:
     """``[_cmp.run_task(t) for t in tasks]`` with the plants of all the flights stepped together
     (``run_closed_loop_batch``): the same rows (``wall_s``: the batch's wall time per flight).
     The tasks must share the rates and the duration (a Monte Carlo's do)."""
-    from sim_bridge.closed_loop import run_closed_loop_batch
+    from sim_bridge.physics.closed_loop import run_closed_loop_batch
 
     cfgs = [load_config(t.base, list(t.overrides)) for t in tasks]
     ctrls = [limited_controller(t.controller, c) for t, c in zip(tasks, cfgs)]

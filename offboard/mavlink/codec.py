@@ -400,7 +400,7 @@ class Codec:
 
 
 # =========================================================================================
-# MAVLink 2 signing (shared with sim_bridge.mavlink_face)
+# MAVLink 2 signing (shared with sim_bridge.faces.mavlink_face)
 # =========================================================================================
 
 def _strict_check_signature(self: Any, msgbuf: Any, srcSystem: int, srcComponent: int) -> bool:

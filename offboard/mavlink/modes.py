@@ -80,7 +80,7 @@ _PX4_ALIASES: dict[str, str] = {
     "AUTO.FOLLOW_TARGET": "FOLLOW_TARGET",
     "AUTO.PRECLAND": "PRECLAND",
     "AUTO.VTOL_TAKEOFF": "VTOL_TAKEOFF",
-    # MAVSDK's FlightMode names (offboard.flight.mavsdk_backend reports them as they are)
+    # MAVSDK's FlightMode names (offboard.flight.mavsdk_flight reports them as they are)
     "RETURN_TO_LAUNCH": "RTL",
     "RETURN": "RTL",
     "FOLLOW_ME": "FOLLOW_TARGET",

@@ -1,7 +1,7 @@
 """Listen to a fresh PX4 SITL's offboard link: arming refusal, OFFBOARD without setpoints,
 PX4's own take-off, OFFBOARD with position setpoints, then offboard loss; every EVENT (410)
 decoded with offboard.mavlink.px4_events (the SITL's etc/extras/all_events.json.xz) and printed
-with its raw frame as hex (what tests/test_px4_events.py keeps).
+with its raw frame as hex (what tests/edges/test_px4_events.py keeps).
 
     PYTHONPATH=. python tools/px4_sih/events_probe.py [--instances 5,6,7] [--loss-s 20]
         [--param COM_OBL_RC_ACT=4 ...] [--frames frames.jsonl]
