@@ -210,8 +210,10 @@ def test_sigint_stops_within_2_s_and_the_same_command_resumes(tmp_path):
     from optuna.trial import TrialState
 
     db = tmp_path / "tune-abc_aftsmc.db"
-    proc = subprocess.Popen(_cmd(tmp_path, 3, "--no-progress"), cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    # 20 trials: a trial of SHORT takes a fraction of a second, so with 3 the study could end
+    # between the poll that sees one complete and the Ctrl-C
+    proc = subprocess.Popen(_cmd(tmp_path, 20, "--no-progress"), cwd=tmp_path, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:  # until one trial is complete and the next one runs
@@ -251,20 +253,20 @@ def test_sigint_stops_within_2_s_and_the_same_command_resumes(tmp_path):
     assert "Traceback" not in err and "interrupted" in err
     first = _trials(tmp_path)
     done = {t.number: t.value for t in first if t.state == TrialState.COMPLETE}
-    assert 1 <= len(done) < 3
+    assert 1 <= len(done) < 20
     assert not any(t.state == TrialState.RUNNING for t in first)  # the interrupted one is marked failed
     assert not (tmp_path / "ours.yaml").exists()
 
-    r = subprocess.run(_cmd(tmp_path, 3, "--json"), cwd=tmp_path, env=_env(), capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(_cmd(tmp_path, 20, "--json"), cwd=tmp_path, env=_env(), capture_output=True, text=True,
+                       timeout=180)
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     after = _trials(tmp_path)
     finished = [t for t in after if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
-    assert len(finished) == 3  # the completed trials count towards --trials
+    assert len(finished) == 20  # the completed trials count towards --trials
     assert {t.number: t.value for t in after if t.number in done} == done  # and are kept
     assert min(res["trials_here"]) > max(t.number for t in first)  # numbering continues
-    assert res["trials"]["complete"] + res["trials"]["pruned"] == 3
+    assert res["trials"]["complete"] + res["trials"]["pruned"] == 20
     cfg = load_config(res["preset"])  # the best trial's gains
     best = min((t for t in after if t.state == TrialState.COMPLETE), key=lambda t: t.value)
     assert res["best_trial"] == best.number
@@ -279,9 +281,9 @@ def test_two_processes_on_one_storage_run_one_study(tmp_path):
     from optuna.trial import TrialState
 
     url = f"sqlite:///{tmp_path / 'shared.db'}"
-    # 10 trials: enough that the first worker is still at it when the second has started (with
-    # 4 the first could finish them all while the second was still importing)
-    procs = [subprocess.Popen(_cmd(tmp_path / f"w{k}", 10, "--storage", url, "--json"), env=_env(),
+    # 40 trials: a trial of SHORT takes a fraction of a second, so with 10 the first worker could
+    # finish them all while the second was still importing
+    procs = [subprocess.Popen(_cmd(tmp_path / f"w{k}", 40, "--storage", url, "--json"), env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
     outs = []
     for p in procs:
@@ -294,7 +296,7 @@ def test_two_processes_on_one_storage_run_one_study(tmp_path):
     trials = _trials(tmp_path, url)
     assert {t.number for t in trials} == mine[0] | mine[1]  # total = sum
     finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
-    assert 10 <= len(finished) <= 11  # each stops once 10 are finished (one may be mid-trial then)
+    assert 40 <= len(finished) <= 41  # each stops once 40 are finished (one may be mid-trial then)
 
 
 def test_compare_flies_a_controller_with_its_tuned_preset(tmp_path, capsys):
