@@ -17,6 +17,10 @@ from typing import Callable, Optional
 
 import pytest
 
+from offboard.core.trajectory import PaperTrajectory
+from offboard.flight.mission import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Mission, Observation, Setpoint
+from offboard.flight.params import MissionParams
+from offboard.mavlink import modes
 from offboard.process.children import free_udp_port  # noqa: F401 (tests import it from conftest)
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere
@@ -358,8 +362,6 @@ def px4_sitl(px4_sitl_binary, tmp_path):
 
 # --- the mission's scripted vehicle (tests/flight/test_loop.py, tests/edges/test_bus.py) -----------
 
-from offboard.flight.mission import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, Ack, Observation, Setpoint  # noqa: E402
-from offboard.mavlink import modes  # noqa: E402
 
 
 class ScriptedVehicle:
@@ -419,10 +421,6 @@ class ScriptedVehicle:
 
 def run_mission(veh, p=None, duration=3.0, dt=0.01, steps=20000, inject=None, failsafe="land"):
     """The mission flown against ``veh`` for ``duration`` s of trajectory: (mission, its acts)."""
-    from offboard.core.trajectory import PaperTrajectory
-    from offboard.flight.mission import Mission
-    from offboard.flight.params import MissionParams
-
     m = Mission(MissionParams() if p is None else p, veh.flavour, PaperTrajectory(), duration, failsafe)
     acts = []
     for i in range(steps):
